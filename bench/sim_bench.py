@@ -1,0 +1,72 @@
+"""Simulator throughput: robot-steps per second on paper_default with 3 robots (policy excluded).
+
+Prints, for E in {1, 16, 256} environments, environment steps/s and robot-steps/s with random
+actions (auto-resets and respawns included), and the time of one LiDAR scan. Compilation is done
+before timing. Run: ``python bench/sim_bench.py [--seconds S]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from hamron.sim.env import VectorEnv
+from hamron.sim.lidar import lidar_scan
+from hamron.sim.scenario import load_scenario
+
+
+def bench_env(num_envs: int, seconds: float, robots: int) -> tuple[float, float]:
+    sc = load_scenario("paper_default").with_robots(robots)
+    env = VectorEnv(sc, num_envs=num_envs, seed=0)
+    env.reset()
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(64, num_envs, robots, 2))
+    for k in range(5):  # warm-up (compilation)
+        env.step(actions[k])
+    steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        env.step(actions[steps % 64])
+        steps += 1
+    dt = time.perf_counter() - t0
+    return steps * num_envs / dt, steps * num_envs * robots / dt
+
+
+def bench_scan(repeats: int = 2000) -> float:
+    sc = load_scenario("paper_default")
+    env = VectorEnv(sc, num_envs=1, seed=0)
+    env.reset()
+    st, sim = env.state, env.sim
+    circles = np.concatenate(
+        [st.obstacles, np.concatenate([st.human_pos, st.human_radius[..., None]], -1),
+         np.concatenate([st.robot_pos, st.robot_radius[..., None]], -1)], 1,
+    )  # fmt: skip
+    valid = np.ones(circles.shape[:2], bool)
+    origin, yaw = st.robot_pos[:, :1].copy(), st.robot_yaw[:, :1].copy()
+    out = np.empty((1, 1, len(sim.ray_angles)))
+    args = (origin, yaw, circles, valid, sim.robot_self_circle[:1], st.walls, sim.ray_angles, sc.sim.lidar.max_range, out)
+    lidar_scan(*args)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        lidar_scan(*args)
+    return (time.perf_counter() - t0) / repeats
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--seconds", type=float, default=3.0)
+    p.add_argument("--robots", type=int, default=3)
+    args = p.parse_args()
+    print(f"paper_default, {args.robots} robots, 15 humans, 15 obstacles, 230-ray LiDAR; load {os.getloadavg()[0]:.2f}, {os.cpu_count()} cpus")
+    print(f"one LiDAR scan (1 robot, 230 rays, call included): {bench_scan() * 1e6:.1f} us")
+    print(f"{'E':>5} {'env-steps/s':>12} {'robot-steps/s':>14}")
+    for e in (1, 16, 256):
+        env_sps, robot_sps = bench_env(e, args.seconds, args.robots)
+        print(f"{e:>5} {env_sps:>12,.0f} {robot_sps:>14,.0f}")
+    print("targets: >= 200,000 robot-steps/s at E=256; >= 5,000 env-steps/s at E=1")
+
+
+if __name__ == "__main__":
+    main()

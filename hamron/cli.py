@@ -1,0 +1,115 @@
+"""The ``hamron`` command line: simulate/evaluate policies, check and draw scenarios, train."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _scenario(args):
+    from hamron.sim.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    if getattr(args, "robots", None) is not None:
+        sc = sc.with_robots(args.robots)
+    return sc
+
+
+def cmd_simulate(args) -> int:
+    from hamron.evaluate import evaluate
+    from hamron.policy.registry import load_policy
+    from hamron.sim.metrics import format_table, metrics_to_json
+
+    sc = _scenario(args)
+    policy = load_policy(args.policy, sc.sim, deterministic=not args.stochastic)
+    t0 = time.perf_counter()
+    log = evaluate(policy, sc, episodes=args.episodes, seed=args.seed)
+    wall = time.perf_counter() - t0
+    metrics = log.summary()
+    if args.json:
+        out = {
+            "scenario": sc.name, "robots": sc.num_robots, "humans": sc.num_humans,
+            "obstacles": sc.num_obstacles, "policy": args.policy, "episodes": args.episodes,
+            "seed": args.seed, "robot_episodes": len(log), "wall_time_s": round(wall, 3),
+            "metrics": metrics_to_json(metrics),
+        }  # fmt: skip
+        print(json.dumps(out, indent=2))
+    else:
+        title = (
+            f"{sc.name}: {sc.num_robots} robots, {sc.num_humans} humans, {sc.num_obstacles} obstacles;"
+            f" policy {args.policy}; {args.episodes} episodes (seed {args.seed}), {len(log)} robot-episodes,"
+            f" {wall:.1f} s"
+        )
+        print(format_table(metrics, title))
+    return 0
+
+
+def cmd_scenario_validate(args) -> int:
+    import numpy as np
+
+    from hamron.sim.scenario import load_scenario
+    from hamron.sim.simulator import Simulator
+
+    sc = load_scenario(args.file)
+    Simulator(sc, 1).reset(np.random.default_rng(0))  # generation must succeed too
+    print(f"{args.file}: valid ({sc.num_robots} robots, {sc.num_humans} humans, {sc.num_obstacles} obstacles, {len(sc.walls)} extra walls)")
+    return 0
+
+
+def cmd_scenario_show(args) -> int:
+    from hamron.sim.render import render_scenario
+    from hamron.sim.scenario import load_scenario
+
+    sc = load_scenario(args.file)
+    out = Path(args.out or f"{sc.name}.png")
+    render_scenario(sc, out, seed=args.seed)
+    print(f"wrote {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hamron", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("simulate", help="run a policy on a scenario and print the metrics table")
+    s.add_argument("--scenario", default="paper_default", help="scenario name (scenarios/NAME.json) or JSON file")
+    s.add_argument("--robots", type=int, default=None, help="number of robots (default: the scenario's)")
+    s.add_argument("--policy", default="orca", help="straight | social_force | orca | path of a checkpoint")
+    s.add_argument("--episodes", type=int, default=20)
+    s.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    s.add_argument("--stochastic", action="store_true", help="sample a learned policy's actions (default: deterministic)")
+    s.add_argument("--deterministic", action="store_true", help="(the default for learned policies)")
+    s.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    s.set_defaults(func=cmd_simulate)
+
+    sc = sub.add_parser("scenario", help="validate or draw a scenario file")
+    scs = sc.add_subparsers(dest="scenario_command", required=True)
+    v = scs.add_parser("validate", help="check a scenario file (schema and generation)")
+    v.add_argument("file")
+    v.set_defaults(func=cmd_scenario_validate)
+    sh = scs.add_parser("show", help="draw a top-down PNG of one reset")
+    sh.add_argument("file")
+    sh.add_argument("--out", default=None, help="PNG path (default: NAME.png)")
+    sh.add_argument("--seed", type=int, default=0)
+    sh.set_defaults(func=cmd_scenario_show)
+
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hamron.sim.generate import GenerationError
+    from hamron.sim.scenario import ScenarioError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ScenarioError, GenerationError, ValueError) as e:
+        print(f"hamron: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,40 @@
+"""Evaluation harness: run a policy on a scenario for a number of episodes, collect metrics.
+
+Evaluation uses the 'remove' end mode (a finished robot leaves the world; an episode ends when
+every robot is done or at max_steps). Episodes run in batches of environments; batch b is seeded
+with ``seed + b``, so a (scenario, policy, episodes, seed) tuple always gives the same figures.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hamron.policy.base import Policy
+from hamron.sim.env import VectorEnv
+from hamron.sim.metrics import EpisodeLog
+from hamron.sim.scenario import Scenario
+
+MAX_BATCH = 100
+
+
+def evaluate(policy: Policy, scenario: Scenario, episodes: int, seed: int = 0, batch: int = MAX_BATCH) -> EpisodeLog:
+    """Run ``episodes`` episodes; returns the log of every robot-episode."""
+    if episodes < 1:
+        raise ValueError("episodes must be >= 1")
+    log = EpisodeLog(dt=scenario.sim.dt)
+    done_total, b = 0, 0
+    while done_total < episodes:
+        n = min(batch, episodes - done_total)
+        env = VectorEnv(scenario, num_envs=n, seed=seed + b, end_mode="remove")
+        obs = env.reset()
+        policy.reset()
+        finished = np.zeros(n, bool)
+        while not finished.all():
+            actions = policy.act(obs.flat()).reshape(n, env.num_robots, 2)
+            obs, _, _, _, info = env.step(actions)
+            log.add_info(info, where=~finished[:, None])
+            finished |= info["env_done"]
+            policy.reset(info["reset_agents"].reshape(-1))
+        done_total += n
+        b += 1
+    return log

@@ -1,0 +1,35 @@
+"""The one policy interface every controller implements: observation batch -> action batch.
+
+Learned (HAMRON, checkpoints) and non-learned (straight-to-goal, social force, ORCA) policies
+all take a flat :class:`~hamron.sim.observation.Observation` with batch shape ``[B]`` and return
+actions ``[B, 2]``: (vx, vy) in each robot's own frame (m/s). A recurrent policy keeps one hidden
+state per agent slot; the caller clears it with :meth:`Policy.reset` where an agent was reset.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from hamron.sim.config import SimConfig
+from hamron.sim.observation import Observation
+
+
+class Policy(ABC):
+    """Maps a batch of observations to a batch of robot-frame velocity commands."""
+
+    name: str = "policy"
+
+    def __init__(self, sim: SimConfig):
+        self.sim = sim
+
+    def reset(self, done: np.ndarray | None = None) -> None:
+        """Forget recurrent state for every agent (``done is None``) or where ``done [B]`` is True.
+
+        Stateless policies need not override this.
+        """
+
+    @abstractmethod
+    def act(self, obs: Observation) -> np.ndarray:
+        """Return actions ``[B, 2]`` (robot frame, m/s) for a flat observation batch ``[B]``."""

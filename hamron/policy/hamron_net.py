@@ -1,0 +1,546 @@
+"""The HAMRON actor-critic network (paper section II-B) and its :class:`Policy` wrapper.
+
+One observation o = {LiDAR l, intrinsic state w, interaction graph G} per agent, batched over a
+flat agent axis ``B`` (environments x robots)::
+
+    lidar [B, n_rays] --1D CNN (4 layers, kernels 7/5/5/3)--> lidar features ---------------+
+    state [B, STATE_DIM] --MLP--> state features -------------------------------------------+
+    nodes [B, N, F], mask [B, N]                                                            |
+      --node MLP--> GAT 1 (all pairs i <- j, masked) --> Gumbel keep/drop per edge ego <- j  |
+      --> sparse graph G_s --> GAT 2 (ego <- kept j) --> ego embedding ----------------------+
+                                                                                   concat  |
+                                                     h [B, H] --> GRU --> h_new --> actor, critic
+
+Choices the paper leaves open, and ours:
+
+- **Attention.** Both GAT layers are multi-head scaled dot-product attention (a "transformer"
+  flavour of GAT) over the padded node set, masked by hand; dense masked attention was 4x faster
+  here than a sparse graph library. Layer 1 runs over all pairs (i <- j) so that every node
+  sees its neighbours; layer 2 is only evaluated for the ego query, since the policy reads only
+  the ego node of the crowd graph (the other rows of G_c would be computed and thrown away).
+- **Interaction filter.** One (keep, drop) logit pair per edge ego <- j from an MLP over the
+  edge's end-point features [h1_ego, h1_j]. Training: hard Gumbel-softmax, straight-through
+  gradients. Evaluation: argmax of the logits (still straight-through, so a loss on a
+  deterministic forward also reaches the filter). Invisible nodes are never kept; the ego
+  self-edge is always kept. The (hard, 0/1) keep mask enters layer 2 multiplicatively,
+  ``alpha_j = keep_j exp(e_j) / sum_k keep_k exp(e_k)``, so the straight-through gradient
+  tells each dropped edge what keeping it would have done.
+- **Gumbel noise can be passed in** (``gumbel_noise [..., N, 2]``) and is returned in the
+  output: a rollout can store the noise it drew so that the PPO update re-evaluates its actions
+  under the very same sparse graph (and tests can check stochastic mode exactly).
+- **Order and padding.** Nothing depends on the order of nodes 1..N-1 or on extra masked nodes:
+  masked nodes are zeroed on entry, excluded from every softmax and never kept.
+- **Action mean.** ``mean_squash="tanh"`` (default): ``mean = pref_speed * tanh(raw)``, so the
+  mean stays inside the +-pref_speed box for any robot speed; the Gaussian sample is *not*
+  squashed — clip it to norm <= pref_speed when executing, and compute PPO log-probs on the
+  unclipped sample (as CleanRL does). ``"linear"`` leaves the mean unbounded.
+  The log-std is a learned, state-independent vector ``[2]``.
+- **GRU.** Our own cell with the same equations as :class:`torch.nn.GRUCell`, so that the
+  input projection of a whole sequence runs as one matmul over T*B and only the hidden-state
+  projection is sequential.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
+from torch import Tensor, nn
+
+from hamron.policy.base import Policy
+from hamron.sim.config import SimConfig
+from hamron.sim.observation import (
+    NODE_RADIUS,
+    NODE_TRAJ_START,
+    STATE_DIM,
+    STATE_FIELDS,
+    Observation,
+    S,
+    node_dim,
+)
+
+# --------------------------------------------------------------------------------------------
+# Config and outputs
+# --------------------------------------------------------------------------------------------
+
+
+class HamronNetConfig(BaseModel):
+    """Sizes and input scales of :class:`HamronNet`. Lean defaults (~0.3M parameters) so that a
+    PPO update is fast on a 2-core CPU. Build it from a simulator config with :meth:`from_sim`."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    # Inputs (match the simulator; see from_sim).
+    num_rays: int = Field(230, ge=1, description="LiDAR rays per scan (input width).")
+    node_dim: int = Field(16, ge=NODE_TRAJ_START + 2, description="Node feature width F.")
+    lidar_max_range: float = Field(6.0, gt=0, description="LiDAR max range (m); ranges are divided by it.")
+    distance_scale: float = Field(
+        6.0, gt=0, description="Lengths (goal, positions, node trajectories, radii) are divided by it (m)."
+    )
+    speed_scale: float = Field(1.0, gt=0, description="Speeds (velocity, preferred speed) are divided by it (m/s).")
+
+    # LiDAR encoder: 4 conv layers, multi-scale kernels, strides shrink the scan.
+    lidar_channels: tuple[int, int, int, int] = Field((16, 32, 32, 32), description="Conv output channels.")
+    lidar_kernels: tuple[int, int, int, int] = Field((7, 5, 5, 3), description="Conv kernel sizes.")
+    lidar_strides: tuple[int, int, int, int] = Field((3, 2, 2, 1), description="Conv strides.")
+    lidar_features: int = Field(128, ge=1, description="LiDAR feature width (linear layer after the convs).")
+
+    # Intrinsic state encoder.
+    state_hidden: int = Field(64, ge=1, description="Hidden width of the state MLP.")
+    state_features: int = Field(64, ge=1, description="State feature width.")
+
+    # Interaction filter and crowd graph.
+    node_embed: int = Field(64, ge=1, description="Node embedding width D (both GAT layers).")
+    gat_heads: int = Field(2, ge=1, description="Attention heads per GAT layer; must divide node_embed.")
+    keep_hidden: int = Field(32, ge=1, description="Hidden width of the keep/drop logit MLP.")
+    gumbel_tau: float = Field(1.0, gt=0, description="Gumbel-softmax temperature (training mode).")
+    keep_bias_init: float = Field(
+        1.0, description="Initial keep-minus-drop logit: > 0 starts with most visible edges kept."
+    )
+
+    # Recurrent core and heads.
+    gru_hidden: int = Field(128, ge=1, description="GRU hidden size H.")
+    head_hidden: int = Field(64, ge=1, description="Hidden width of the actor and critic MLPs.")
+    mean_squash: Literal["tanh", "linear"] = Field(
+        "tanh", description="'tanh': mean = pref_speed * tanh(raw); 'linear': mean = raw (clip downstream)."
+    )
+    log_std_init: float = Field(-0.5, description="Initial log-std of the Gaussian over (vx, vy) (log m/s).")
+
+    @classmethod
+    def from_sim(cls, sim: SimConfig, **overrides) -> HamronNetConfig:
+        """Input widths and scales from the simulator; any field can be overridden."""
+        base = dict(
+            num_rays=sim.lidar.num_rays,
+            node_dim=node_dim(sim.detection.horizon),
+            lidar_max_range=sim.lidar.max_range,
+            distance_scale=sim.detection.max_range,
+            speed_scale=sim.robot.pref_speed,
+        )
+        return cls(**(base | overrides))
+
+
+class NetOutput(NamedTuple):
+    """What :meth:`HamronNet.forward` returns (leading shape ``[B]``; ``[T, B]`` from
+    :meth:`HamronNet.forward_sequence`, except ``h_new`` which is always the last ``[B, H]``)."""
+
+    mean: Tensor  # [..., 2] action mean, robot frame (m/s)
+    log_std: Tensor  # [..., 2] log-std (state-independent, broadcast)
+    value: Tensor  # [...] critic value
+    h_new: Tensor  # [B, H] GRU hidden state after the (last) step
+    attention: Tensor  # [..., N] first-layer attention of the ego over the nodes (head mean)
+    keep: Tensor  # [..., N] hard 0/1 keep mask (straight-through gradients); ego 1, invisible 0
+    keep_prob: Tensor  # [..., N] softmax keep probability; ego 1, invisible 0
+    gumbel_noise: Tensor | None  # [..., N, 2] noise used for the keep mask (None if deterministic)
+
+    def dist(self) -> torch.distributions.Normal:
+        """Diagonal Gaussian over (vx, vy); sum ``log_prob(a)`` over the last axis."""
+        return torch.distributions.Normal(self.mean, self.log_std.exp())
+
+
+def sample_gumbel(shape, generator: torch.Generator | None = None, device=None) -> Tensor:
+    """Standard Gumbel noise ``-log(-log U)`` (float32), e.g. for ``gumbel_noise [..., N, 2]``."""
+    u = torch.rand(shape, generator=generator, device=device).clamp(1e-10, 1.0 - 1e-7)
+    return -torch.log(-torch.log(u))
+
+
+# --------------------------------------------------------------------------------------------
+# Building blocks
+# --------------------------------------------------------------------------------------------
+
+
+def _layer(i: int, o: int, gain: float = math.sqrt(2)) -> nn.Linear:
+    """Linear layer with orthogonal init and zero bias (the usual PPO initialisation)."""
+    lin = nn.Linear(i, o)
+    nn.init.orthogonal_(lin.weight, gain)
+    nn.init.zeros_(lin.bias)
+    return lin
+
+
+class LidarEncoder(nn.Module):
+    """``[M, n_rays]`` ranges (m) -> ``[M, lidar_features]``: 4 strided 1D convs, ReLU, linear.
+
+    The 1D convs are run as ``(1, k)`` 2D convs in channels-last layout: oneDNN's kernels for
+    that layout were 2-3x faster on our CPUs than ``Conv1d`` (forward and backward).
+    """
+
+    def __init__(self, cfg: HamronNetConfig):
+        super().__init__()
+        self.inv_range = 1.0 / cfg.lidar_max_range
+        self.num_rays = cfg.num_rays
+        convs: list[nn.Module] = []
+        c_in, length = 1, cfg.num_rays
+        for c, k, s in zip(cfg.lidar_channels, cfg.lidar_kernels, cfg.lidar_strides, strict=True):
+            conv = nn.Conv2d(c_in, c, (1, k), stride=(1, s))
+            nn.init.kaiming_normal_(conv.weight, nonlinearity="relu")
+            nn.init.zeros_(conv.bias)
+            convs.append(conv)
+            c_in, length = c, (length - k) // s + 1
+            if length < 1:
+                raise ValueError(f"LiDAR of {cfg.num_rays} rays is too short for the conv stack")
+        self.convs = nn.ModuleList(convs).to(memory_format=torch.channels_last)
+        self.out_len = length
+        self.out = _layer(c_in * length, cfg.lidar_features)
+
+    def forward(self, lidar: Tensor) -> Tensor:
+        M = lidar.shape[0]
+        x = (lidar * self.inv_range).clamp(0.0, 1.0)  # [M, rays], in [0, 1]
+        x = x.view(M, 1, 1, self.num_rays).contiguous(memory_format=torch.channels_last)
+        for conv in self.convs:
+            x = F.relu(conv(x))  # [M, C, 1, L], stored as [M, 1, L, C]
+        # Flatten in storage order (ray-major, channel-minor): a view, not a copy.
+        x = x.permute(0, 2, 3, 1).reshape(M, -1)  # [M, L * C]
+        return F.relu(self.out(x))
+
+
+class StateEncoder(nn.Module):
+    """``[M, STATE_DIM]`` intrinsic state -> ``[M, state_features]``. Lengths are divided by
+    ``distance_scale``, speeds by ``speed_scale``; yaw cos/sin are left as they are."""
+
+    _SPEEDS = frozenset({"vel_x", "vel_y", "pref_speed"})
+    _UNITLESS = frozenset({"yaw_cos", "yaw_sin"})
+
+    def __init__(self, cfg: HamronNetConfig):
+        super().__init__()
+        scale = [
+            1.0
+            if f in self._UNITLESS
+            else 1.0 / cfg.speed_scale
+            if f in self._SPEEDS
+            else 1.0 / cfg.distance_scale
+            for f in STATE_FIELDS
+        ]
+        self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
+        self.mlp = nn.Sequential(
+            _layer(STATE_DIM, cfg.state_hidden),
+            nn.ReLU(),
+            _layer(cfg.state_hidden, cfg.state_features),
+            nn.ReLU(),
+        )
+
+    def forward(self, state: Tensor) -> Tensor:
+        return self.mlp(state * self.scale)
+
+
+class GRUCore(nn.Module):
+    """A GRU cell with :class:`torch.nn.GRUCell`'s equations, split so that the input
+    projection of a whole sequence is one matmul (see :meth:`input_proj`)."""
+
+    def __init__(self, input_size: int, hidden: int):
+        super().__init__()
+        self.hidden = hidden
+        self.weight_ih = nn.Parameter(torch.empty(3 * hidden, input_size))
+        self.weight_hh = nn.Parameter(torch.empty(3 * hidden, hidden))
+        self.bias_ih = nn.Parameter(torch.zeros(3 * hidden))
+        self.bias_hh = nn.Parameter(torch.zeros(3 * hidden))
+        for w in (self.weight_ih, self.weight_hh):
+            for chunk in w.data.chunk(3, 0):
+                nn.init.orthogonal_(chunk)
+
+    def input_proj(self, x: Tensor) -> Tensor:
+        """``[..., input_size] -> [..., 3H]`` (gates r, z, n)."""
+        return F.linear(x, self.weight_ih, self.bias_ih)
+
+    def step(self, gi: Tensor, h: Tensor) -> Tensor:
+        """One step from a projected input ``gi [B, 3H]`` and hidden ``h [B, H]``."""
+        gh = F.linear(h, self.weight_hh, self.bias_hh)
+        i_r, i_z, i_n = gi.chunk(3, -1)
+        h_r, h_z, h_n = gh.chunk(3, -1)
+        r = torch.sigmoid(i_r + h_r)
+        z = torch.sigmoid(i_z + h_z)
+        n = torch.tanh(i_n + r * h_n)
+        return n + z * (h - n)  # = (1 - z) * n + z * h
+
+
+# --------------------------------------------------------------------------------------------
+# The network
+# --------------------------------------------------------------------------------------------
+
+
+class HamronNet(nn.Module):
+    """HAMRON actor-critic, batched over a flat agent axis. See the module docstring."""
+
+    def __init__(self, cfg: HamronNetConfig | None = None):
+        super().__init__()
+        cfg = cfg or HamronNetConfig()
+        if cfg.node_embed % cfg.gat_heads:
+            raise ValueError("gat_heads must divide node_embed")
+        self.cfg = cfg
+        D, heads = cfg.node_embed, cfg.gat_heads
+        self.heads, self.dh = heads, D // heads
+
+        self.lidar_enc = LidarEncoder(cfg)
+        self.state_enc = StateEncoder(cfg)
+
+        # Node input: type one-hot, radius, trajectory (scaled), plus |p0| (scaled).
+        node_in = cfg.node_dim + 1
+        self.node_mlp = nn.Sequential(_layer(node_in, D), nn.ReLU(), _layer(D, D), nn.ReLU())
+        # GAT 1 (all pairs).
+        self.qkv1 = _layer(D, 3 * D, gain=1.0)
+        self.o1 = _layer(D, D)
+        # Keep/drop logits per edge ego <- j: MLP over [h1_ego, h1_j], with its first layer
+        # split so the ego half is computed once per agent, not once per node.
+        self.keep_j = _layer(D, cfg.keep_hidden)
+        self.keep_ego = nn.Linear(D, cfg.keep_hidden, bias=False)
+        nn.init.orthogonal_(self.keep_ego.weight, math.sqrt(2))
+        self.keep_out = _layer(cfg.keep_hidden, 2, gain=0.01)
+        with torch.no_grad():  # p(keep) starts near sigmoid(keep_bias_init)
+            self.keep_out.bias[0] = cfg.keep_bias_init
+        # GAT 2 (ego query over the kept nodes).
+        self.q2 = _layer(D, D, gain=1.0)
+        self.kv2 = _layer(D, 2 * D, gain=1.0)
+        self.o2 = _layer(D, D)
+
+        joint = D + cfg.lidar_features + cfg.state_features
+        self.gru = GRUCore(joint, cfg.gru_hidden)
+        H = cfg.gru_hidden
+        self.actor = nn.Sequential(_layer(H, cfg.head_hidden), nn.ReLU(), _layer(cfg.head_hidden, 2, 0.01))
+        self.critic = nn.Sequential(_layer(H, cfg.head_hidden), nn.ReLU(), _layer(cfg.head_hidden, 1, 1.0))
+        self.log_std = nn.Parameter(torch.full((2,), cfg.log_std_init))
+
+        self.register_buffer(
+            "node_scale",
+            torch.tensor(
+                [1.0] * NODE_RADIUS + [1.0 / cfg.distance_scale] * (cfg.node_dim - NODE_RADIUS),
+                dtype=torch.float32,
+            ),
+            persistent=False,
+        )
+
+    # ---- encoders --------------------------------------------------------------------------
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def _graph(
+        self, nodes: Tensor, mask: Tensor, deterministic: bool, noise: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None]:
+        """Interaction filter + crowd graph. ``nodes [M, N, F]``, ``mask [M, N]`` ->
+        ego embedding ``[M, D]``, attention, keep, keep_prob ``[M, N]``, noise ``[M, N, 2]``."""
+        M, N, _ = nodes.shape
+        heads, dh = self.heads, self.dh
+        # Node 0 always takes part (it is the ego; forcing it also keeps an inactive agent's
+        # all-False mask from producing an empty softmax).
+        mask = mask.clone()
+        mask[:, 0] = True
+        maskf = mask.to(nodes.dtype)
+
+        # Zero hidden nodes so that their features (even NaN) cannot leak into anything.
+        x = torch.where(mask.unsqueeze(-1), nodes, 0.0) * self.node_scale  # [M, N, F]
+        p0 = x[..., NODE_TRAJ_START : NODE_TRAJ_START + 2]
+        x = torch.cat([x, p0.norm(dim=-1, keepdim=True)], -1)  # [M, N, F + 1]
+        x = self.node_mlp(x)  # [M, N, D]
+
+        # GAT 1: all pairs i <- j over the visible j.
+        q, k, v = self.qkv1(x).view(M, N, 3, heads, dh).permute(2, 0, 3, 1, 4)  # [M, h, N, dh]
+        scores = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(dh))  # [M, h, N(i), N(j)]
+        scores = scores.masked_fill(~mask[:, None, None, :], float("-inf"))
+        att = torch.softmax(scores, dim=-1)  # [M, h, N, N]; masked j get exactly 0
+        msg = (att @ v).transpose(1, 2).reshape(M, N, heads * dh)  # [M, N, D]
+        h1 = x + F.relu(self.o1(msg))  # [M, N, D]
+        h1_ego = h1[:, 0]  # [M, D]; one select (each select's backward zero-fills [M, N, D])
+        attention = att[:, :, 0, :].mean(1)  # [M, N] ego row
+
+        # Interaction filter: (keep, drop) logits per edge ego <- j.
+        hid = F.relu(self.keep_j(h1) + self.keep_ego(h1_ego).unsqueeze(1))  # [M, N, K]
+        logits = self.keep_out(hid).float()  # [M, N, 2]
+        probs = torch.softmax(logits, -1)
+        if deterministic:
+            soft, noise = probs, None
+        else:
+            if noise is None:
+                noise = sample_gumbel(logits.shape, device=logits.device)
+            soft = torch.softmax((logits + noise) / self.cfg.gumbel_tau, -1)
+        hard = (soft[..., 0] >= soft[..., 1]).to(soft.dtype)  # [M, N] 1 = keep
+        keep = hard + (soft[..., 0] - soft[..., 0].detach())  # straight-through
+        ego_col = torch.zeros(N, dtype=torch.bool, device=nodes.device)
+        ego_col[0] = True
+        keep = torch.where(ego_col, 1.0, keep * maskf)  # ego kept, invisible dropped
+        keep_prob = torch.where(ego_col, 1.0, probs[..., 0] * maskf)
+
+        # GAT 2: the ego's query over the kept nodes of the sparse graph.
+        q2 = self.q2(h1_ego).view(M, heads, 1, dh)  # [M, h, 1, dh]
+        k2, v2 = self.kv2(h1).view(M, N, 2, heads, dh).permute(2, 0, 3, 1, 4)  # [M, h, N, dh]
+        e = (q2 @ k2.transpose(-1, -2)).squeeze(2) * (1.0 / math.sqrt(dh))  # [M, h, N]
+        e = e.float()
+        kept = (keep.detach() > 0.5).unsqueeze(1)  # [M, 1, N]
+        m = e.detach().masked_fill(~kept, float("-inf")).amax(-1, keepdim=True)  # finite (ego)
+        # Weight by keep (not a boolean mask) so the straight-through gradient reaches the
+        # filter; the clamp keeps exp finite for dropped edges, whose weight is 0 * finite.
+        w = torch.exp((e - m).clamp(max=20.0)) * keep.unsqueeze(1)  # [M, h, N]
+        alpha = w / w.sum(-1, keepdim=True)
+        out2 = (alpha.unsqueeze(2).to(v2.dtype) @ v2).reshape(M, heads * dh)  # [M, D]
+        ego = h1_ego + F.relu(self.o2(out2))  # [M, D]
+        return ego, attention, keep, keep_prob, noise
+
+    def _encode(self, lidar, state, nodes, mask, deterministic, noise):
+        """Everything before the GRU, on a flat batch ``[M]``: joint features ``[M, J]`` etc."""
+        ego, attention, keep, keep_prob, noise = self._graph(nodes, mask, deterministic, noise)
+        joint = torch.cat([ego, self.lidar_enc(lidar), self.state_enc(state)], -1)
+        return joint, attention, keep, keep_prob, noise
+
+    def _heads(self, h: Tensor, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        raw = self.actor(h).float()  # [..., 2]
+        if self.cfg.mean_squash == "tanh":
+            mean = torch.tanh(raw) * state[..., S["pref_speed"], None]
+        else:
+            mean = raw
+        value = self.critic(h).float().squeeze(-1)
+        return mean, self.log_std.expand_as(mean), value
+
+    def _mode(self, deterministic_mask: bool | None) -> bool:
+        return (not self.training) if deterministic_mask is None else deterministic_mask
+
+    # ---- public API ------------------------------------------------------------------------
+
+    def initial_state(self, batch: int, device=None) -> Tensor:
+        """Zero hidden state ``[B, H]``."""
+        return torch.zeros(batch, self.cfg.gru_hidden, device=device)
+
+    def forward(
+        self,
+        lidar: Tensor,
+        state: Tensor,
+        nodes: Tensor,
+        mask: Tensor,
+        h: Tensor | None = None,
+        *,
+        deterministic_mask: bool | None = None,
+        gumbel_noise: Tensor | None = None,
+    ) -> NetOutput:
+        """One step for ``B`` agents.
+
+        Args:
+            lidar: ``[B, n_rays]`` ranges (m).
+            state: ``[B, STATE_DIM]`` intrinsic state (``hamron.sim.observation.STATE_FIELDS``).
+            nodes: ``[B, N, F]`` node features, node 0 the ego; ``mask [B, N]`` bool visibility.
+            h: ``[B, H]`` previous GRU state (zeros if None).
+            deterministic_mask: argmax keep mask (True) or hard Gumbel sample (False);
+                None follows the module mode (``eval()`` -> deterministic).
+            gumbel_noise: ``[B, N, 2]`` noise to use instead of sampling (stochastic mode only).
+        """
+        det = self._mode(deterministic_mask)
+        if h is None:
+            h = self.initial_state(lidar.shape[0], lidar.device)
+        joint, attention, keep, keep_prob, noise = self._encode(lidar, state, nodes, mask, det, gumbel_noise)
+        h_new = self.gru.step(self.gru.input_proj(joint), h)
+        mean, log_std, value = self._heads(h_new, state)
+        return NetOutput(mean, log_std, value, h_new, attention, keep, keep_prob, noise)
+
+    def forward_sequence(
+        self,
+        lidar: Tensor,
+        state: Tensor,
+        nodes: Tensor,
+        mask: Tensor,
+        h0: Tensor,
+        starts: Tensor,
+        *,
+        deterministic_mask: bool | None = None,
+        gumbel_noise: Tensor | None = None,
+    ) -> NetOutput:
+        """Unroll over ``T`` steps (the PPO update).
+
+        All inputs carry a leading ``[T, B]`` (``lidar [T, B, n_rays]``, ``nodes [T, B, N, F]``,
+        ``gumbel_noise [T, B, N, 2]`` ...); ``h0 [B, H]`` is the hidden state before step 0 and
+        ``starts [T, B]`` bool marks agents reset just before step t (their hidden state is
+        zeroed first). The encoders run once over the T*B samples; only the GRU is sequential.
+        Outputs are ``[T, B, ...]``; ``h_new`` is the state after the last step.
+        """
+        det = self._mode(deterministic_mask)
+        T, B = lidar.shape[:2]
+        flat = lambda a: None if a is None else a.reshape(T * B, *a.shape[2:])  # noqa: E731
+        joint, attention, keep, keep_prob, noise = self._encode(
+            flat(lidar), flat(state), flat(nodes), flat(mask), det, flat(gumbel_noise)
+        )
+        gi = self.gru.input_proj(joint).view(T, B, -1)  # [T, B, 3H], one matmul
+        keepf = (~starts).unsqueeze(-1).to(h0.dtype)  # [T, B, 1]
+        h, hs = h0, []
+        # unbind, not gi[t]: each select's backward would zero-fill a whole [T, B, 3H] tensor.
+        for gi_t, keep_t in zip(gi.unbind(0), keepf.unbind(0), strict=True):
+            h = self.gru.step(gi_t, h * keep_t)
+            hs.append(h)
+        hseq = torch.stack(hs)  # [T, B, H]
+        mean, log_std, value = self._heads(hseq, state)
+        unflat = lambda a: None if a is None else a.view(T, B, *a.shape[1:])  # noqa: E731
+        return NetOutput(
+            mean, log_std, value, h, unflat(attention), unflat(keep), unflat(keep_prob), unflat(noise)
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Policy wrapper
+# --------------------------------------------------------------------------------------------
+
+
+class HamronPolicy(Policy):
+    """:class:`Policy` around a :class:`HamronNet`: numpy in, numpy out, one GRU state per agent
+    slot. Deterministic by default (actor mean, argmax keep mask); ``deterministic=False``
+    samples the Gumbel mask and the Gaussian from its own seeded generator.
+
+    After each :meth:`act`, ``last_attention``, ``last_keep`` (``[B, N]`` float32) and
+    ``last_value`` (``[B]``) hold what the net saw, for the sandbox.
+    """
+
+    name = "hamron"
+
+    def __init__(
+        self,
+        sim: SimConfig,
+        net: HamronNet | None = None,
+        *,
+        deterministic: bool = True,
+        seed: int | None = None,
+        device: str | torch.device = "cpu",
+    ):
+        super().__init__(sim)
+        self.device = torch.device(device)
+        self.net = (net or HamronNet(HamronNetConfig.from_sim(sim))).to(self.device).eval()
+        self.deterministic = deterministic
+        self.generator = torch.Generator(device="cpu")
+        if seed is not None:
+            self.generator.manual_seed(seed)
+        self.hidden: Tensor | None = None  # [B, H]
+        self.last_attention: np.ndarray | None = None
+        self.last_keep: np.ndarray | None = None
+        self.last_value: np.ndarray | None = None
+
+    def reset(self, done: np.ndarray | None = None) -> None:
+        if done is None or self.hidden is None:
+            self.hidden = None
+            return
+        done_t = torch.as_tensor(np.asarray(done, dtype=bool).reshape(-1), device=self.device)
+        self.hidden[done_t] = 0.0
+
+    @torch.no_grad()
+    def act(self, obs: Observation) -> np.ndarray:
+        B = obs.active.shape[0]
+        if self.hidden is None or self.hidden.shape[0] != B:
+            self.hidden = self.net.initial_state(B, self.device)
+        t = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
+        lidar, state, nodes = t(obs.lidar), t(obs.state), t(obs.nodes)
+        mask = t(obs.mask, torch.bool)
+        noise = None
+        if not self.deterministic:
+            noise = sample_gumbel((*mask.shape, 2), self.generator).to(self.device)
+        out = self.net(
+            lidar, state, nodes, mask, self.hidden, deterministic_mask=self.deterministic, gumbel_noise=noise
+        )
+        active = t(obs.active, torch.bool)
+        self.hidden = torch.where(active.unsqueeze(-1), out.h_new, 0.0)
+        action = out.mean
+        if not self.deterministic:
+            eps = torch.randn(action.shape, generator=self.generator).to(self.device)
+            action = action + out.log_std.exp() * eps
+        action = action.double().cpu().numpy()
+        # Clip to the robot's preferred speed (norm), zero for robots out of the world.
+        v_max = obs.state[:, S["pref_speed"]].astype(np.float64)
+        norm = np.linalg.norm(action, axis=-1)
+        action *= (np.minimum(1.0, v_max / np.maximum(norm, 1e-12)) * obs.active)[:, None]
+        self.last_attention = out.attention.float().cpu().numpy()
+        self.last_keep = out.keep.float().cpu().numpy()
+        self.last_value = out.value.float().cpu().numpy()
+        return action

@@ -1,0 +1,190 @@
+"""Continuous (swept) collision detection over one time step, batched over environments.
+
+Every body moves linearly over the step: its centre is ``p0 + s * disp`` for the step parameter
+``s`` in [0, 1] (s = 0 at the start of the step, 1 at its end). For every mover we want the time
+of impact (TOI): the earliest s at which it *touches* another body, i.e. the centre distance is
+``<= ra + rb`` for a circle, or the distance from the centre to the segment is ``<= r`` for a
+static wall. Because the answer is solved in closed form, nothing tunnels, however large the
+displacement and however thin the obstacle.
+
+Circle vs circle. With the relative position ``p = pa - pb`` and relative displacement
+``v = da - db``, the bodies touch when ``|p + s v|^2 = R^2``, ``R = ra + rb``:
+``A s^2 + 2 B s + C = 0`` with ``A = v.v``, ``B = p.v``, ``C = p.p - R^2``. ``C <= 0`` means
+touching already (TOI 0); otherwise a contact needs ``B < 0`` (approaching) and
+``B^2 - A C >= 0``, at the smaller root ``s = C / (-B + sqrt(B^2 - A C))`` (the cancellation-free
+form of ``(-B - sqrt(.)) / A``), kept if ``s <= 1``. A grazing contact (discriminant 0) counts.
+
+Moving circle vs static segment. The set of centres within ``r`` of a segment is a capsule:
+the segment's two end disks of radius ``r`` plus the rectangle between the two lines offset by
+``+-r``. The path (a straight line) first enters the capsule either through one of the long
+sides (the centre's signed distance to the segment's line reaches ``+-r`` while its projection
+lies inside the segment) or through an end disk (circle vs point, the quadratic above with
+``R = r``); entering the rectangle through its short end is entering an end disk first. The TOI
+is the earliest of these candidates. A zero-length segment is just a point.
+
+The kernel is compiled with numba (``fastmath=False``), ``prange`` over environments; a serial
+twin runs single environments (no thread-pool launch cost), both cached on disk under distinct
+names.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = ["swept_toi", "circle_toi", "segment_toi", "first_contact_points"]
+
+_INF = math.inf
+
+
+@njit(cache=True, nogil=True)
+def circle_toi(px, py, vx, vy, rad):
+    """Earliest s in [0, 1] with ``|(px, py) + s (vx, vy)| <= rad``, ``inf`` if none.
+
+    ``(px, py)``: relative position at s = 0 (mover minus other body); ``(vx, vy)``: relative
+    displacement over the step; ``rad``: sum of radii (m).
+    """
+    C = px * px + py * py - rad * rad
+    if C <= 0.0:
+        return 0.0
+    B = px * vx + py * vy
+    if B > 1.0:
+        return _INF  # not approaching (also covers no relative motion)
+    A = vx * vx + vy * vy
+    disc = B * B - A * C
+    if disc < 0.0:
+        return _INF
+    s = C / (math.sqrt(disc) - B)
+    return s if s <= 1.0 else _INF
+
+
+@njit(cache=True, nogil=True)
+def segment_toi(px, py, dx, dy, rad, x1, y1, x2, y2):
+    """Earliest s in [0, 1] at which a circle of radius ``rad`` moving from ``(px, py)`` by
+    ``(dx, dy)`` comes within ``rad`` of the static segment (x1, y1)-(x2, y2); ``inf`` if none."""
+    sx = x2 - x1
+    sy = y2 - y1
+    qx = px - x1
+    qy = py - y1
+    L2 = sx * sx + sy * sy
+    # already touching?
+    lam = 0.0
+    if L2 > 0.0:
+        lam = (qx * sx + qy * sy) / L2
+        lam = min(max(lam, 0.0), 1.0)
+    cx = qx - lam * sx
+    cy = qy - lam * sy
+    if cx * cx + cy * cy <= rad * rad:
+        return 0.0
+    # end disks
+    best = circle_toi(qx, qy, dx, dy, rad)
+    if L2 > 0.0:
+        s2 = circle_toi(px - x2, py - y2, dx, dy, rad)
+        if s2 < best:
+            best = s2
+        # long sides: signed distance to the line reaches +-rad
+        L = math.sqrt(L2)
+        nx = -sy / L
+        ny = sx / L
+        h0 = qx * nx + qy * ny
+        hd = dx * nx + dy * ny
+        if abs(h0) > rad and h0 * hd < 0.0:
+            target = rad if h0 > 0.0 else -rad
+            s = (target - h0) / hd  # > 0
+            if s <= 1.0 and s < best:
+                lam_s = ((qx + s * dx) * sx + (qy + s * dy) * sy) / L2
+                if lam_s >= 0.0 and lam_s <= 1.0:
+                    best = s
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle,
+             segments, toi_out, hit_out):
+    """All movers of environment e."""
+    A = p0.shape[1]
+    C = circ_p0.shape[1]
+    W = segments.shape[1]
+    for a in range(A):
+        best = _INF
+        hit = -1
+        if valid[e, a]:
+            px = p0[e, a, 0]
+            py = p0[e, a, 1]
+            dx = disp[e, a, 0]
+            dy = disp[e, a, 1]
+            ra = radius[e, a]
+            me = self_circle[a]
+            for c in range(C):
+                if c == me or not circ_valid[e, c]:
+                    continue
+                s = circle_toi(px - circ_p0[e, c, 0], py - circ_p0[e, c, 1],
+                               dx - circ_disp[e, c, 0], dy - circ_disp[e, c, 1],
+                               ra + circ_r[e, c])
+                if s < best:
+                    best = s
+                    hit = c
+                    if s == 0.0:
+                        break  # nothing can come earlier; ties go to the lowest index
+            if best > 0.0:
+                for w in range(W):
+                    s = segment_toi(px, py, dx, dy, ra, segments[e, w, 0], segments[e, w, 1],
+                                    segments[e, w, 2], segments[e, w, 3])
+                    if s < best:
+                        best = s
+                        hit = C + w
+                        if s == 0.0:
+                            break
+        toi_out[e, a] = best
+        hit_out[e, a] = hit
+
+
+@njit(cache=True, parallel=True)
+def _toi_parallel(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle,
+                  segments, toi_out, hit_out):
+    for e in prange(p0.shape[0]):
+        _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid,
+                 self_circle, segments, toi_out, hit_out)
+
+
+@njit(cache=True)
+def _toi_serial(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle,
+                segments, toi_out, hit_out):
+    for e in range(p0.shape[0]):
+        _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid,
+                 self_circle, segments, toi_out, hit_out)
+
+
+def swept_toi(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle,
+              segments, toi_out, hit_out) -> None:
+    """Time of first contact over one step for every mover; writes ``toi_out``, ``hit_out``.
+
+    Args:
+        p0: ``[E, A, 2]`` float64, mover centres at s = 0 (m).
+        disp: ``[E, A, 2]`` float64, mover displacement over the step (m).
+        radius: ``[E, A]`` float64, mover radii (m).
+        valid: ``[E, A]`` bool, movers to check (others get ``inf`` / -1).
+        circ_p0: ``[E, C, 2]`` float64, centres of the circular bodies at s = 0 (m).
+        circ_disp: ``[E, C, 2]`` float64, their displacement over the step (0 if static).
+        circ_r: ``[E, C]`` float64, their radii (m).
+        circ_valid: ``[E, C]`` bool, False entries are ignored.
+        self_circle: ``[A]`` int64, index in C of mover a's own body (skipped), -1 for none.
+        segments: ``[E, W, 4]`` float64, static walls (x1, y1, x2, y2) (m).
+        toi_out: ``[E, A]`` float64, earliest s in [0, 1] of contact; 0 if touching at s = 0;
+            ``inf`` if no contact during the step.
+        hit_out: ``[E, A]`` int64, the body touched first: c in [0, C) for a circle, C + w for
+            segment w, -1 for none. Ties go to the lowest index (circles before segments).
+
+    All arrays must be C-contiguous with these dtypes.
+    """
+    fn = _toi_serial if p0.shape[0] <= 1 else _toi_parallel
+    fn(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle, segments,
+       toi_out, hit_out)
+
+
+def first_contact_points(p0, disp, toi):
+    """Mover centres at their time of impact, ``p0 + min(toi, 1) * disp`` (``[..., 2]``)."""
+    s = np.minimum(np.asarray(toi, dtype=np.float64), 1.0)[..., None]
+    return np.asarray(p0) + s * np.asarray(disp)

@@ -1,0 +1,87 @@
+"""Typed simulator configuration.
+
+Every field carries its default and a description; defaults follow ``DESIGN.md`` (our reading of
+the HAMRON paper's open points). Config holds values only, no logic. Models are frozen and refuse
+unknown keys, so a misspelt key in a file is an error rather than silently ignored.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RobotConfig(_Strict):
+    radius: float = Field(0.3, gt=0, description="Robot body radius (m).")
+    pref_speed: float = Field(1.0, gt=0, description="Preferred (maximum) speed (m/s); actions are clipped to it.")
+    min_goal_distance: float = Field(
+        8.0, ge=0, description="Minimum start-to-goal distance of a randomly drawn robot (m)."
+    )
+
+
+class SocialForceConfig(_Strict):
+    """Helbing & Molnar (1995) social force, with the parameter values of the `socialforce`
+    package by Kreiss (used by CrowdNav): tau = 0.5 s, V0 = 2.1 m^2/s^2, sigma = 0.3 m,
+    U0 = 10 m^2/s^2, R = 0.2 m."""
+
+    tau: float = Field(0.5, gt=0, description="Relaxation time towards the desired velocity (s).")
+    v0: float = Field(2.1, ge=0, description="Human-human repulsion strength V0 (m^2/s^2).")
+    sigma: float = Field(0.3, gt=0, description="Human-human repulsion range sigma (m).")
+    u0: float = Field(10.0, ge=0, description="Obstacle/wall repulsion strength U0 (m^2/s^2).")
+    r: float = Field(0.2, gt=0, description="Obstacle/wall repulsion range R (m).")
+    max_speed_factor: float = Field(
+        1.3, ge=1.0, description="Humans' speed is capped at this factor times their preferred speed."
+    )
+
+
+class HumanConfig(_Strict):
+    radius: float = Field(0.3, gt=0, description="Human body radius (m).")
+    pref_speed: float = Field(1.0, ge=0, description="Preferred walking speed (m/s).")
+    goal_tolerance: float = Field(0.3, gt=0, description="A human within this distance of its goal gets a new goal (m).")
+    social_force: SocialForceConfig = Field(default_factory=SocialForceConfig)
+
+
+class LidarConfig(_Strict):
+    fov_deg: float = Field(230.0, gt=0, le=360, description="LiDAR field of view FoV1 (degrees), centred on the yaw.")
+    num_rays: int = Field(230, ge=1, description="Number of rays, evenly spread over the field of view.")
+    max_range: float = Field(6.0, gt=0, description="Maximum range (m); a ray that hits nothing returns it.")
+
+
+class DetectionConfig(_Strict):
+    fov_deg: float = Field(360.0, gt=0, le=360, description="Detector field of view FoV2 (degrees), centred on the yaw.")
+    max_range: float = Field(6.0, gt=0, description="Detection range, centre to centre (m).")
+    horizon: int = Field(5, ge=1, description="Constant-velocity prediction steps; a node holds horizon+1 positions.")
+
+
+class RewardConfig(_Strict):
+    collision: float = Field(-1.0, description="r_c: reward on collision (paper eq. 1).")
+    success: float = Field(10.0, description="r_s: reward on reaching the goal (paper eq. 1).")
+    prediction: bool = Field(True, description="Add r_pred, the predicted-path intrusion penalty (paper eq. 2).")
+    intrusion_distance: float = Field(
+        0.25, ge=0, description="Surface distance to a human under which a step counts as an intrusion (m)."
+    )
+
+
+class SimConfig(_Strict):
+    """Physics, sensing, reward and episode settings shared by every scenario."""
+
+    dt: float = Field(0.25, gt=0, description="Simulation time step (s).")
+    max_steps: int = Field(100, ge=1, description="Steps per episode (100 x 0.25 s = 25 s).")
+    end_mode: Literal["respawn", "remove"] = Field(
+        "respawn",
+        description=(
+            "What happens to a robot that succeeds or collides: 'respawn' (training; new start and goal,"
+            " episodes run max_steps) or 'remove' (evaluation; the robot leaves the world and the"
+            " episode ends when every robot is done)."
+        ),
+    )
+    robot: RobotConfig = Field(default_factory=RobotConfig)
+    human: HumanConfig = Field(default_factory=HumanConfig)
+    lidar: LidarConfig = Field(default_factory=LidarConfig)
+    detection: DetectionConfig = Field(default_factory=DetectionConfig)
+    reward: RewardConfig = Field(default_factory=RewardConfig)

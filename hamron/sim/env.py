@@ -1,0 +1,85 @@
+"""Batched vector environment: E environments x R robots, numpy arrays in and out, auto-reset.
+
+The model is Gymnasium's vector API in its same-step auto-reset mode: when an environment's
+episode ends, ``step`` returns the first observation of its next episode and puts the last one
+in ``info["final_obs"]`` (with ``info["env_done"]`` saying which). ``terminated`` (a robot
+succeeded or collided) and ``truncated`` (a robot still running at max_steps) are kept apart.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from hamron.sim.observation import STATE_DIM, Observation
+from hamron.sim.scenario import Scenario
+from hamron.sim.simulator import Simulator, StepOut
+from hamron.sim.state import State
+
+
+class VectorEnv:
+    """``E`` copies of one scenario, stepped together.
+
+    Args:
+        scenario: the world to simulate (its ``sim`` field holds the simulator settings).
+        num_envs: E, the number of environments.
+        seed: seed of the environment's own ``np.random.Generator``.
+        end_mode: override ``scenario.sim.end_mode`` ('respawn' for training, 'remove' for evaluation).
+    """
+
+    def __init__(self, scenario: Scenario, num_envs: int = 1, seed: int | None = 0, end_mode: str | None = None):
+        if end_mode is not None:
+            scenario = scenario.model_copy(update={"sim": scenario.sim.model_copy(update={"end_mode": end_mode})})
+        self.scenario = scenario
+        self.sim = Simulator(scenario, num_envs)
+        self.num_envs, self.num_robots = num_envs, self.sim.R
+        self.rng = np.random.default_rng(seed)
+        self.state: State | None = None
+        self.last_out: StepOut | None = None
+
+    @property
+    def config(self):
+        return self.sim.cfg
+
+    def reset(self, seed: int | None = None) -> Observation:
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.state, obs = self.sim.reset(self.rng)
+        self.last_out = None
+        return obs
+
+    def step(self, actions: np.ndarray) -> tuple[Observation, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """actions [E, R, 2] (robot frame, m/s) -> obs, reward [E, R], terminated, truncated, info."""
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        self.state, out = self.sim.step(self.state, actions, self.rng)
+        self.last_out = out
+        info: dict[str, Any] = dict(out.terms)
+        info.update(
+            outcome=out.outcome, ep_steps=out.ep_steps, ep_length=out.ep_length,
+            ep_intrusions=out.ep_intrusions, reset_agents=out.reset_agents, env_done=out.env_done,
+            final_obs=out.final_obs,
+        )  # fmt: skip
+        return out.obs, out.reward, out.terminated, out.truncated, info
+
+    def agent_spaces(self) -> tuple[gym.spaces.Dict, gym.spaces.Box]:
+        """Observation and action space of one robot."""
+        return agent_spaces(self.sim)
+
+
+def agent_spaces(sim: Simulator) -> tuple[gym.spaces.Dict, gym.spaces.Box]:
+    cfg = sim.cfg
+    big = np.float32(1e4)
+    obs_space = gym.spaces.Dict(
+        {
+            "lidar": gym.spaces.Box(0.0, cfg.lidar.max_range, (len(sim.ray_angles),), np.float32),
+            "state": gym.spaces.Box(-big, big, (STATE_DIM,), np.float32),
+            "nodes": gym.spaces.Box(-big, big, (sim.N, sim.node_dim), np.float32),
+            "mask": gym.spaces.MultiBinary(sim.N),
+        }
+    )
+    v = cfg.robot.pref_speed
+    act_space = gym.spaces.Box(-v, v, (2,), np.float32)
+    return obs_space, act_space

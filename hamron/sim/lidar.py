@@ -1,0 +1,303 @@
+"""2D LiDAR: exact ray casts against circles and segments, batched over environments.
+
+Every robot r of environment e casts ``n`` rays from its centre; ray k points along the world
+angle ``yaw[e, r] + ray_angles[k]``. A ray returns the distance to its first intersection with
+a valid circle (other than the robot's own body) or a segment, clipped to ``max_range``.
+
+Algorithm (per robot, all in one compiled loop, ``prange`` over environments):
+
+1. Ray directions. ``cos``/``sin`` of the ray angles are computed once per call; a robot's world
+   directions follow by rotating them by its yaw (4 multiplies a ray, no trigonometry).
+2. Inside test. If the origin lies inside or on a valid non-self circle
+   (``|o - c|^2 - r^2 <= 0``) every ray of that robot returns 0.
+3. Circles. A circle at distance ``d > r`` can only be hit by rays within ``asin(r/d)`` of its
+   bearing, and only if ``d - r < max_range``. That angular window is turned into index ranges of
+   rays (one ray of margin each side, so the culling is always a superset of the true hits; the
+   window is tried shifted by -2pi, 0, +2pi so that bearings across the +-pi wrap, and a 360 deg
+   field of view, are covered). Each ray in the window solves the quadratic
+   ``t^2 + 2 b t + c = 0`` with ``b = (o - centre) . u``, ``c = |o - centre|^2 - r^2``: a hit iff
+   ``b < 0`` and ``b^2 - c >= 0`` (a tangent ray hits at the tangent point), at
+   ``t = c / (-b + sqrt(b^2 - c))`` (the cancellation-free form of ``-b - sqrt(b^2 - c)``).
+4. Segments. The part of a segment within ``max_range`` of the origin is found by clipping the
+   segment with the range disk (a quadratic in the segment parameter); a segment with no such
+   part is skipped. The angular span of that part, seen from the origin, gives the ray window as
+   for circles (not culled when the origin lies on, or within 1e-9 m of, the segment's line). A ray
+   ``o + t u`` meets segment ``p1 + v (p2 - p1)`` where ``t = (q x s) / (u x s)``,
+   ``v = (q x u) / (u x s)`` with ``q = p1 - o``, ``s = p2 - p1`` (2D cross products); a hit iff
+   ``t >= 0`` and ``0 <= v <= 1``. **A ray parallel to a segment never hits it**: parallel means
+   ``|u x s| <= 1e-12 |s|`` (within about 1e-12 rad), where the two cross products are rounding
+   noise; this includes zero-length segments. A segment seen edge-on is a zero-area target, and
+   wall end points are in practice shared with another wall that the ray does hit.
+
+Culling is used when the ray angles are evenly spaced, increasing and span at most 2pi (as
+``observation.lidar_angles`` makes them); otherwise every ray is tested against every object,
+with the same results. Arithmetic is plain IEEE float64 (``fastmath=False``).
+
+Small batches (``E == 1``) run a serial twin of the kernel, which avoids the thread-pool launch
+cost; both twins are distinct compiled functions, so numba's on-disk cache keeps them apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = ["lidar_scan", "lidar_points"]
+
+_TWO_PI = 2.0 * math.pi
+_LINE_EPS = 1e-9  # m: an origin this close to a segment's line disables that segment's culling
+_PARALLEL_SIN = 1e-12  # a ray within this sine of a segment's direction counts as parallel
+
+
+@njit(cache=True, nogil=True)
+def _ray_setup(ray_angles):
+    """Unit directions of the ray angles and the culling parameters.
+
+    Returns (ca [n], sa [n], a0, step, centre, cull): ray k at ``a0 + k * step`` when ``cull``;
+    ``centre`` is the middle of the ray span.
+    """
+    n = ray_angles.shape[0]
+    ca = np.empty(n)  # [n]
+    sa = np.empty(n)  # [n]
+    for k in range(n):
+        ca[k] = math.cos(ray_angles[k])
+        sa[k] = math.sin(ray_angles[k])
+    a0 = ray_angles[0] if n > 0 else 0.0
+    step = 0.0
+    cull = False
+    if n >= 2:
+        step = (ray_angles[n - 1] - a0) / (n - 1)
+        span = ray_angles[n - 1] - a0
+        cull = step > 0.0 and span <= _TWO_PI * (1.0 + 1e-12)
+        if cull:
+            tol = 1e-9 * step
+            for k in range(n):
+                if abs(ray_angles[k] - (a0 + k * step)) > tol:
+                    cull = False
+                    break
+    centre = a0 + 0.5 * step * (n - 1) if n >= 2 else a0
+    return ca, sa, a0, step, centre, cull
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _wrap(x):
+    """x wrapped into [-pi, pi)."""
+    return x - _TWO_PI * math.floor((x + math.pi) / _TWO_PI)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _window(lo_ang, hi_ang, a0, step, n):
+    """Indices [k0, k1] (inclusive, k0 > k1 if empty) of the rays in [lo_ang, hi_ang], plus one
+    ray of margin each side."""
+    f0 = (lo_ang - a0) / step
+    f1 = (hi_ang - a0) / step
+    if f1 < -1.0 or f0 > n:  # also guards the int conversion below against huge values
+        return 1, 0
+    k0 = int(math.ceil(f0)) - 1
+    k1 = int(math.floor(f1)) + 1
+    if k0 < 0:
+        k0 = 0
+    if k1 > n - 1:
+        k1 = n - 1
+    return k0, k1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _circle_rays(out_row, dx, dy, fx, fy, c, k0, k1):
+    """Cast rays k0..k1 at one circle; f = origin - centre, c = |f|^2 - r^2 > 0."""
+    for k in range(k0, k1 + 1):
+        b = fx * dx[k] + fy * dy[k]
+        if b < 0.0:
+            disc = b * b - c
+            if disc >= 0.0:
+                t = c / (math.sqrt(disc) - b)
+                if t < out_row[k]:
+                    out_row[k] = t
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _segment_rays(out_row, dx, dy, qx, qy, sx, sy, tiny, k0, k1):
+    """Cast rays k0..k1 at one segment; q = p1 - origin, s = p2 - p1; |u x s| <= tiny: parallel."""
+    qs = qx * sy - qy * sx  # q x s
+    for k in range(k0, k1 + 1):
+        denom = dx[k] * sy - dy[k] * sx  # u x s
+        if abs(denom) > tiny:
+            t = qs / denom
+            if t >= 0.0 and t < out_row[k]:
+                v = (qx * dy[k] - qy * dx[k]) / denom  # (q x u) / (u x s)
+                if v >= 0.0 and v <= 1.0:
+                    out_row[k] = t
+
+
+@njit(cache=True, nogil=True)
+def _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
+              ca, sa, a0, step, centre, cull, max_range, out):
+    """All rays of all robots of environment e, written into out[e]."""
+    R = origin.shape[1]
+    C = circles.shape[1]
+    W = segments.shape[1]
+    n = ca.shape[0]
+    dx = np.empty(n)  # [n] world ray directions of the current robot
+    dy = np.empty(n)  # [n]
+    for r in range(R):
+        row = out[e, r]  # [n]
+        ox = origin[e, r, 0]
+        oy = origin[e, r, 1]
+        me = self_circle[r]
+
+        # 2. origin inside a circle -> all zeros
+        inside = False
+        for c_i in range(C):
+            if c_i == me or not circle_valid[e, c_i]:
+                continue
+            fx = ox - circles[e, c_i, 0]
+            fy = oy - circles[e, c_i, 1]
+            rad = circles[e, c_i, 2]
+            if fx * fx + fy * fy - rad * rad <= 0.0:
+                inside = True
+                break
+        if inside:
+            for k in range(n):
+                row[k] = 0.0
+            continue
+
+        for k in range(n):
+            row[k] = max_range
+        # 1. world directions
+        yw = yaw[e, r]
+        cy = math.cos(yw)
+        sy = math.sin(yw)
+        for k in range(n):
+            dx[k] = cy * ca[k] - sy * sa[k]
+            dy[k] = sy * ca[k] + cy * sa[k]
+
+        # 3. circles
+        for c_i in range(C):
+            if c_i == me or not circle_valid[e, c_i]:
+                continue
+            fx = ox - circles[e, c_i, 0]
+            fy = oy - circles[e, c_i, 1]
+            rad = abs(circles[e, c_i, 2])
+            d2 = fx * fx + fy * fy
+            c = d2 - rad * rad
+            d = math.sqrt(d2)
+            if d - rad >= max_range:
+                continue
+            if not cull:
+                _circle_rays(row, dx, dy, fx, fy, c, 0, n - 1)
+                continue
+            half = math.asin(min(rad / d, 1.0))
+            bearing = math.atan2(-fy, -fx) - yw
+            mid = centre + _wrap(bearing - centre)
+            for m in range(-1, 2):
+                cm = mid + m * _TWO_PI
+                k0, k1 = _window(cm - half, cm + half, a0, step, n)
+                if k0 <= k1:
+                    _circle_rays(row, dx, dy, fx, fy, c, k0, k1)
+
+        # 4. segments
+        for w in range(W):
+            p1x = segments[e, w, 0]
+            p1y = segments[e, w, 1]
+            sx = segments[e, w, 2] - p1x
+            sy_ = segments[e, w, 3] - p1y
+            qx = p1x - ox
+            qy = p1y - oy
+            # clip to the range disk: |q + v s|^2 <= max_range^2, v in [0, 1]
+            A = sx * sx + sy_ * sy_  # |s|^2
+            if A == 0.0:
+                continue  # zero length: parallel to every ray, never hit
+            B = qx * sx + qy * sy_
+            Cq = qx * qx + qy * qy - max_range * max_range
+            disc = B * B - A * Cq
+            if disc < 0.0:
+                continue
+            sq = math.sqrt(disc)
+            v0 = max((-B - sq) / A, 0.0)
+            v1 = min((-B + sq) / A, 1.0)
+            if v0 > v1:
+                continue
+            tiny = _PARALLEL_SIN * math.sqrt(A)
+            if not cull:
+                _segment_rays(row, dx, dy, qx, qy, sx, sy_, tiny, 0, n - 1)
+                continue
+            # distance from origin to the segment's line
+            if abs(qx * sy_ - qy * sx) <= _LINE_EPS * math.sqrt(A):
+                _segment_rays(row, dx, dy, qx, qy, sx, sy_, tiny, 0, n - 1)
+                continue
+            b0 = math.atan2(qy + v0 * sy_, qx + v0 * sx) - yw
+            b1 = math.atan2(qy + v1 * sy_, qx + v1 * sx) - yw
+            delta = _wrap(b1 - b0)  # span < pi seen from off the line
+            mid = centre + _wrap(b0 + 0.5 * delta - centre)
+            half = 0.5 * abs(delta)
+            for m in range(-1, 2):
+                cm = mid + m * _TWO_PI
+                k0, k1 = _window(cm - half, cm + half, a0, step, n)
+                if k0 <= k1:
+                    _segment_rays(row, dx, dy, qx, qy, sx, sy_, tiny, k0, k1)
+
+
+@njit(cache=True, parallel=True)
+def _scan_parallel(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
+                   max_range, out):
+    ca, sa, a0, step, centre, cull = _ray_setup(ray_angles)
+    for e in prange(origin.shape[0]):
+        _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
+                  ca, sa, a0, step, centre, cull, max_range, out)
+
+
+@njit(cache=True)
+def _scan_serial(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
+                 max_range, out):
+    ca, sa, a0, step, centre, cull = _ray_setup(ray_angles)
+    for e in range(origin.shape[0]):
+        _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
+                  ca, sa, a0, step, centre, cull, max_range, out)
+
+
+def lidar_scan(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
+               max_range, out) -> None:
+    """Cast every robot's LiDAR rays; writes ranges (m) into ``out`` in place.
+
+    Args:
+        origin: ``[E, R, 2]`` float64, ray origins (robot centres), world frame (m).
+        yaw: ``[E, R]`` float64, robot headings (rad).
+        circles: ``[E, C, 3]`` float64, (x, y, radius) of every circular body (m).
+        circle_valid: ``[E, C]`` bool, False entries are ignored.
+        self_circle: ``[R]`` int64, index in C of robot r's own body (ignored by its rays), -1
+            for none.
+        segments: ``[E, W, 4]`` float64, walls (x1, y1, x2, y2) (m).
+        ray_angles: ``[n]`` float64, ray angles relative to the yaw (rad).
+        max_range: range of a ray that hits nothing (m).
+        out: ``[E, R, n]`` float64, written fully: distances in [0, max_range]; 0 for every ray
+            of a robot whose centre is inside (or on) a non-self circle.
+
+    All arrays must be C-contiguous with these dtypes (numba compiles one version per layout).
+    """
+    if origin.shape[0] <= 1:
+        _scan_serial(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
+                     float(max_range), out)
+    else:
+        _scan_parallel(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
+                       float(max_range), out)
+
+
+def lidar_points(origin, yaw, ranges, ray_angles) -> np.ndarray:
+    """World-frame end points of the rays, for drawing.
+
+    Args:
+        origin: ``[..., 2]`` ray origins (m); yaw: ``[...]`` (rad); ranges: ``[..., n]`` (m);
+        ray_angles: ``[n]`` (rad, relative to the yaw).
+
+    Returns:
+        ``[..., n, 2]`` float64 points ``origin + range * (cos, sin)(yaw + angle)``.
+    """
+    origin = np.asarray(origin, dtype=np.float64)
+    ang = np.asarray(yaw, dtype=np.float64)[..., None] + np.asarray(ray_angles)  # [..., n]
+    ranges = np.asarray(ranges, dtype=np.float64)  # [..., n]
+    pts = np.empty((*ranges.shape, 2))  # [..., n, 2]
+    pts[..., 0] = origin[..., None, 0] + ranges * np.cos(ang)
+    pts[..., 1] = origin[..., None, 1] + ranges * np.sin(ang)
+    return pts

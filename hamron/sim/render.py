@@ -1,0 +1,54 @@
+"""A top-down PNG of a scenario (``hamron scenario show``): matplotlib, no screen needed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from hamron.sim.lidar import lidar_points
+from hamron.sim.scenario import Scenario
+from hamron.sim.simulator import Simulator
+
+ROBOT, OTHER_ROBOT, HUMAN, OBSTACLE = "#f28e2b", "#e377c2", "#4e79a7", "#7f7f7f"
+
+
+def render_scenario(scenario: Scenario, path: Path, seed: int = 0, lidar: bool = True) -> Path:
+    """Draw one reset of ``scenario`` (drawn with ``seed``) to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    sim = Simulator(scenario, 1)
+    st, obs = sim.reset(np.random.default_rng(seed))
+    half = sim.half
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=120)
+    ax.set_xlim(-half - 0.3, half + 0.3)
+    ax.set_ylim(-half - 0.3, half + 0.3)
+    ax.set_aspect("equal")
+    ax.set_title(f"{scenario.name}  (seed {seed})")
+    for w in st.walls[0]:
+        ax.plot([w[0], w[2]], [w[1], w[3]], color="black", lw=2)
+    for o in st.obstacles[0]:
+        ax.add_patch(Circle(o[:2], o[2], color=OBSTACLE))
+    if lidar:
+        pts = lidar_points(st.robot_pos[0, :1], st.robot_yaw[0, :1], obs.lidar[0, :1].astype(float), sim.ray_angles)[0]
+        for p in pts[::3]:
+            ax.plot([st.robot_pos[0, 0, 0], p[0]], [st.robot_pos[0, 0, 1], p[1]], color=ROBOT, lw=0.3, alpha=0.5)
+    for h in range(sim.H):
+        p, g = st.human_pos[0, h], st.human_goal[0, h]
+        ax.add_patch(Circle(p, st.human_radius[0, h], color=HUMAN, alpha=0.9))
+        ax.annotate("", g, p, arrowprops=dict(arrowstyle="->", color=HUMAN, alpha=0.3, lw=0.8))
+    for r in range(sim.R):
+        p, g = st.robot_pos[0, r], st.robot_goal[0, r]
+        ax.add_patch(Circle(p, st.robot_radius[0, r], color=ROBOT))
+        ax.plot(*g, marker="*", color=ROBOT, ms=12)
+        ax.plot([p[0], g[0]], [p[1], g[1]], ls=":", color=ROBOT, lw=0.8)
+        ax.text(p[0], p[1], str(r), ha="center", va="center", fontsize=7, color="white")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

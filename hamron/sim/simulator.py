@@ -1,0 +1,390 @@
+"""The pure simulator core: ``reset(rng) -> (State, Observation)`` and
+``step(state, action, rng) -> (State, StepOut)``, batched over E environments.
+
+One step (dt seconds):
+1. robot actions (vx, vy) in each robot's frame are clipped to the preferred speed and turned
+   into world velocities; humans get their social-force velocity (they ignore robots);
+2. swept collision detection over the step (robots against obstacles, walls, humans and other
+   robots, all moving linearly), and goal reaching along the same path;
+3. bodies move (a colliding robot stops at the contact point), yaw turns to the velocity;
+4. rewards (paper eqs. 1-3), then respawn or removal of finished robots, auto-reset of finished
+   environments, and the new observation (LiDAR, intrinsic state, interaction graph).
+
+The input state is never modified: ``step`` works on a copy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hamron.sim import generate as gen
+from hamron.sim.collision import swept_toi
+from hamron.sim.detection import detect, node_entity_table, robot_node_index
+from hamron.sim.dynamics import advance, intrinsic_state, robot_velocity
+from hamron.sim.generate import GenerationError
+from hamron.sim.lidar import lidar_scan
+from hamron.sim.observation import STATE_DIM, Observation, lidar_angles, node_dim
+from hamron.sim.scenario import Scenario
+from hamron.sim.social_force import social_force_params, social_force_velocity
+from hamron.sim.spawn import HUMAN_MODES, refresh_human_goals, spawn_robots
+from hamron.sim.state import RUNNING, State
+
+SPAWN_TRIES = 4000  # candidates per robot before a placement is declared impossible
+SPAWN_HUMAN_MARGIN = 0.3  # extra berth around humans at spawn: they move (m)
+
+REWARD_TERMS = ("reward/collision", "reward/success", "reward/potential", "reward/prediction")
+
+
+@dataclass
+class StepOut:
+    """What one step returns besides the new state. Arrays are [E, R] unless noted."""
+
+    obs: Observation  # the observation after the step (after respawns and auto-resets)
+    reward: np.ndarray  # total reward (paper eq. 1)
+    terms: dict[str, np.ndarray]  # each reward term on its own (REWARD_TERMS)
+    terminated: np.ndarray  # bool: the robot succeeded or collided this step
+    truncated: np.ndarray  # bool: the robot was still running when the episode hit max_steps
+    outcome: np.ndarray  # int8: outcome of a robot-episode that ended this step, else RUNNING
+    ep_steps: np.ndarray  # steps of the robot-episode that ended (valid where outcome != RUNNING)
+    ep_length: np.ndarray  # its path length (m)
+    ep_intrusions: np.ndarray  # its number of intrusion steps
+    reset_agents: np.ndarray  # bool: the agent in this slot starts anew (clear recurrent state)
+    env_done: np.ndarray  # [E] bool: the environment's episode ended and it was reset
+    final_obs: Observation | None  # observation before the auto-reset, for the env_done envs
+
+
+def border_walls(half: float) -> np.ndarray:
+    c = [(-half, -half), (half, -half), (half, half), (-half, half)]
+    return np.array([[*c[k], *c[(k + 1) % 4]] for k in range(4)], dtype=np.float64)
+
+
+class Simulator:
+    """Steps E environments of one scenario. Holds only constants; all state is in ``State``."""
+
+    def __init__(self, scenario: Scenario, num_envs: int = 1):
+        if num_envs < 1:
+            raise ValueError("num_envs must be >= 1")
+        self.scenario = scenario
+        self.cfg = scenario.sim
+        self.num_envs = num_envs
+        self.R, self.H, self.O = scenario.num_robots, scenario.num_humans, scenario.num_obstacles
+        self.N = self.R + self.H
+        self.C = self.O + self.H + self.R  # circle bodies: obstacles, humans, robots
+        self.half = scenario.arena_size / 2
+        extra = [[*w.start, *w.end] for w in scenario.walls]
+        self.walls = np.concatenate([border_walls(self.half), np.array(extra, dtype=np.float64).reshape(-1, 4)])
+        self.W = len(self.walls)
+        lid = self.cfg.lidar
+        self.ray_angles = lidar_angles(lid.fov_deg, lid.num_rays)
+        self.node_dim = node_dim(self.cfg.detection.horizon)
+        self.robot_self_circle = (self.O + self.H + np.arange(self.R)).astype(np.int64)
+        self.node_table = node_entity_table(self.R, self.H)
+        self.robot_node = robot_node_index(self.R)
+        self.n_fixed_humans = len(scenario.humans.fixed)
+        self.n_fixed_robots = len(scenario.robots.fixed)
+        self.human_mode = HUMAN_MODES[scenario.humans.mode]
+        self.sf_params = social_force_params(self.cfg.human.social_force, self.cfg.dt)
+        self.human_active = np.ones((num_envs, self.H), bool)  # humans never leave the world
+        self.static_valid = np.ones((num_envs, self.O + self.H), bool)
+        self.zeros_obstacle_disp = np.zeros((num_envs, self.O, 2))
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, rng: np.random.Generator) -> tuple[State, Observation]:
+        st = self._empty_state()
+        self._reset_envs(st, np.arange(self.num_envs), rng)
+        obs, _ = self._observe(st)
+        return st, obs
+
+    def _empty_state(self) -> State:
+        E, R, H, O, N = self.num_envs, self.R, self.H, self.O, self.N
+        z = np.zeros
+        return State(
+            t=z(E, np.int64),
+            robot_pos=z((E, R, 2)),
+            robot_vel=z((E, R, 2)),
+            robot_yaw=z((E, R)),
+            robot_goal=z((E, R, 2)),
+            robot_radius=np.full((E, R), self.cfg.robot.radius),
+            robot_speed=np.full((E, R), self.cfg.robot.pref_speed),
+            robot_active=np.ones((E, R), bool),
+            human_pos=z((E, H, 2)),
+            human_vel=z((E, H, 2)),
+            human_goal=z((E, H, 2)),
+            human_start=z((E, H, 2)),
+            human_radius=np.full((E, H), self.cfg.human.radius),
+            human_speed=np.full((E, H), self.cfg.human.pref_speed),
+            obstacles=z((E, O, 3)),
+            walls=np.broadcast_to(self.walls, (E, self.W, 4)).copy(),
+            seen_pos=z((E, R, N, 2)),
+            seen=z((E, R, N), bool),
+            goal_dist=z((E, R)),
+            ep_steps=z((E, R), np.int64),
+            ep_length=z((E, R)),
+            ep_intrusions=z((E, R), np.int64),
+            intruding=z((E, R), bool),
+        )
+
+    def _reset_envs(self, st: State, envs: np.ndarray, rng: np.random.Generator) -> None:
+        """Draw a new episode for environments ``envs`` in place."""
+        sc, m = self.scenario, len(envs)
+        st.t[envs] = 0
+        st.robot_active[envs] = True
+        st.robot_vel[envs] = 0.0
+        st.human_vel[envs] = 0.0
+        st.seen[envs] = False
+        st.ep_steps[envs] = 0
+        st.ep_length[envs] = 0.0
+        st.ep_intrusions[envs] = 0
+        rr, hr = self.cfg.robot.radius, self.cfg.human.radius
+        # Fixed agents' starts and goals, as circles that random obstacles must avoid.
+        keep_clear = [(a.start, rr) for a in sc.robots.fixed] + [(a.goal, rr) for a in sc.robots.fixed]
+        keep_clear += [(a.start, hr) for a in sc.humans.fixed] + [(a.goal, hr) for a in sc.humans.fixed]
+        fixed_agents = np.array([[*p, r] for p, r in keep_clear], dtype=np.float64).reshape(-1, 3)
+
+        # Obstacles: fixed ones, then random ones clear of walls, agents and earlier obstacles.
+        obst = np.full((m, self.O, 3), -1.0)  # r < 0 marks "not placed yet"
+        nf = len(sc.obstacles.fixed)
+        for k, o in enumerate(sc.obstacles.fixed):
+            obst[:, k] = (o.x, o.y, o.radius)
+        ro = sc.obstacles.random
+        walls = st.walls[envs]
+        for k in range(nf, self.O):
+            radius = rng.uniform(ro.radius_min, ro.radius_max, size=m)
+            blockers = np.concatenate([obst, np.broadcast_to(fixed_agents, (m, *fixed_agents.shape))], 1)
+
+            def propose(rows, K, radius=radius):
+                p = gen.uniform_points(rng, (len(rows), K), self.half, radius[rows, None])
+                return p, p
+
+            def check(rows, s, g, radius=radius, blockers=blockers):
+                return gen.clear_of(s, radius[rows], blockers[rows], walls[rows], gen.MARGIN)
+
+            pos, _, _ = gen.place(propose, check, m, f"obstacle {k}")
+            obst[:, k, :2], obst[:, k, 2] = pos, radius
+        st.obstacles[envs] = obst
+
+        # Humans: fixed ones walk back and forth; random ones by the scenario's mode.
+        hpos = np.full((m, self.H, 3), -1.0)  # placed starts as circles
+        for k, a in enumerate(sc.humans.fixed):
+            st.human_pos[envs, k] = a.start
+            st.human_goal[envs, k] = a.goal
+            st.human_start[envs, k] = a.start
+            hpos[:, k] = (*a.start, hr)
+        mode = sc.humans.mode
+        robots_fixed = np.array([[*a.start, rr] for a in sc.robots.fixed]).reshape(-1, 3)
+        for k in range(self.n_fixed_humans, self.H):
+            blockers = np.concatenate([obst, hpos, np.broadcast_to(robots_fixed, (m, *robots_fixed.shape))], 1)
+
+            def propose(rows, K):
+                if mode == "static":
+                    p = gen.uniform_points(rng, (len(rows), K), self.half, hr)
+                    return p, p
+                return gen.crossing_points(rng, mode, (len(rows), K), self.half)
+
+            def check(rows, s, g, blockers=blockers):
+                r = np.full(len(rows), hr)
+                return gen.clear_of(s, r, blockers[rows], walls[rows], gen.MARGIN) & gen.clear_of(
+                    g, r, obst[rows], walls[rows], gen.MARGIN
+                )
+
+            s, g, _ = gen.place(propose, check, m, f"human {k}")
+            st.human_pos[envs, k], st.human_goal[envs, k], st.human_start[envs, k] = s, g, s
+            hpos[:, k] = np.concatenate([s, np.full((m, 1), hr)], 1)
+        st.human_speed[envs] = self.cfg.human.pref_speed
+        if mode == "static":
+            st.human_speed[envs, self.n_fixed_humans :] = 0.0
+
+        # Robots: fixed ones, then random ones clear of everything placed so far.
+        for k, a in enumerate(sc.robots.fixed):
+            st.robot_pos[envs, k] = a.start
+            st.robot_goal[envs, k] = a.goal
+        st.robot_active[envs] = False  # as "placed": random robots avoid only those already placed
+        st.robot_active[envs, : self.n_fixed_robots] = True
+        rows_e = np.repeat(envs, self.R - self.n_fixed_robots)
+        rows_k = np.tile(np.arange(self.n_fixed_robots, self.R), m)
+        if not self._spawn(st, rows_e, rows_k, rng).all():
+            raise GenerationError(
+                "could not place the robots: no start and goal at least"
+                f" {self.cfg.robot.min_goal_distance} m apart clear of obstacles and walls"
+                " (too crowded, or the arena is too small for robot.min_goal_distance)"
+            )
+        st.robot_active[envs] = True
+        d = st.robot_goal[envs] - st.robot_pos[envs]
+        st.robot_yaw[envs] = np.arctan2(d[..., 1], d[..., 0])
+        st.goal_dist[envs] = np.linalg.norm(d, axis=-1)
+
+    def _spawn(self, st: State, rows_e: np.ndarray, rows_k: np.ndarray, rng) -> np.ndarray:
+        """Draw starts and goals for robots ``rows_k`` in envs ``rows_e``; the placed robots are
+        the active ones. Returns found [m]."""
+        found = np.zeros(len(rows_e), bool)
+        if len(rows_e):
+            spawn_robots(
+                rng, rows_e.astype(np.int64), rows_k.astype(np.int64), st.robot_pos, st.robot_goal,
+                st.robot_radius, st.robot_active, st.human_pos, st.human_radius, st.obstacles,
+                st.walls, self.half, self.cfg.robot.min_goal_distance, gen.MARGIN, SPAWN_HUMAN_MARGIN,
+                SPAWN_TRIES, found,
+            )  # fmt: skip
+        return found
+
+    # ------------------------------------------------------------------- step
+    def step(self, state: State, action: np.ndarray, rng: np.random.Generator) -> tuple[State, StepOut]:
+        cfg, dt = self.cfg, self.cfg.dt
+        E, R = self.num_envs, self.R
+        act = np.ascontiguousarray(action, dtype=np.float64)
+        if act.shape != (E, R, 2):
+            raise ValueError(f"action: expected shape {(E, R, 2)}, got {act.shape}")
+        if not np.isfinite(act).all():
+            raise ValueError("action: contains NaN or infinity")
+        st = state.copy()
+        active = st.robot_active.copy()
+
+        # 1. Velocities: robots' clipped commands in the world frame; humans' social force.
+        v = np.empty((E, R, 2))
+        robot_velocity(act, st.robot_yaw, st.robot_speed, active, v)
+        hv = np.empty_like(st.human_vel)
+        social_force_velocity(
+            st.human_pos, st.human_vel, st.human_goal, st.human_speed, self.human_active[:E],
+            st.obstacles, st.walls, self.sf_params, dt, hv,
+        )  # fmt: skip
+        rdisp, hdisp = v * dt, hv * dt
+
+        # 2. Swept collisions over the step: robots against every other body, all moving.
+        circ_p0 = np.concatenate([st.obstacles[..., :2], st.human_pos, st.robot_pos], 1)  # [E, C, 2]
+        circ_disp = np.concatenate([self.zeros_obstacle_disp, hdisp, rdisp], 1)
+        circ_r = np.concatenate([st.obstacles[..., 2], st.human_radius, st.robot_radius], 1)  # [E, C]
+        circ_valid = np.concatenate([self.static_valid, active], 1)
+        toi = np.empty((E, R))
+        hit = np.empty((E, R), np.int64)
+        swept_toi(
+            st.robot_pos, rdisp, st.robot_radius, active, circ_p0, circ_disp, circ_r, circ_valid,
+            self.robot_self_circle, st.walls, toi, hit,
+        )  # fmt: skip
+
+        # 3. Move, reach goals, stop at contacts; potential reward (eq. 3) and counters.
+        success, collided, truncated = (np.empty((E, R), bool) for _ in range(3))
+        outcome = np.empty((E, R), np.int8)
+        potential = np.empty((E, R))
+        advance(
+            v, toi, hit, self.O, self.H, self.C, dt, cfg.max_steps, st.robot_pos, st.robot_vel,
+            st.robot_yaw, st.robot_goal, st.robot_radius, active, st.goal_dist, st.ep_steps,
+            st.ep_length, st.ep_intrusions, st.intruding, st.t, success, collided, truncated,
+            outcome, potential,
+        )  # fmt: skip
+        st.human_pos += hdisp
+        st.human_vel = hv
+        refresh_human_goals(
+            rng, self.human_mode, self.n_fixed_humans, st.human_pos, st.human_goal, st.human_start,
+            st.human_speed, st.human_radius, st.obstacles, st.walls, self.half,
+            cfg.human.goal_tolerance, gen.CIRCLE_MARGIN, gen.MARGIN, 50,
+        )  # fmt: skip
+        terminated = success | collided
+        ended = outcome != RUNNING
+        ep_steps = np.where(ended, st.ep_steps, 0)
+        ep_length = np.where(ended, st.ep_length, 0.0)
+        ep_intrusions = np.where(ended, st.ep_intrusions, 0)
+
+        # 4. Finished robots: respawn (training) or leave the world (evaluation).
+        reset_agents = np.zeros((E, R), bool)
+        if cfg.end_mode == "respawn":
+            if terminated.any():
+                self._respawn(st, terminated, rng)
+                reset_agents |= terminated
+        else:
+            st.robot_active &= ~terminated
+            st.robot_vel[terminated] = 0.0
+        env_done = st.t >= cfg.max_steps
+        if cfg.end_mode == "remove":
+            env_done |= ~st.robot_active.any(axis=1)
+
+        # 5. Observe (gives r_pred, eq. 2); auto-reset finished environments.
+        obs, r_pred = self._observe(st)
+        final_obs = None
+        if env_done.any():
+            idx = np.flatnonzero(env_done)
+            final_obs = obs.index(idx).copy()
+            self._reset_envs(st, idx, rng)
+            sub_obs, _ = self._observe(st, idx)
+            for name in ("lidar", "state", "nodes", "mask", "active"):
+                getattr(obs, name)[idx] = getattr(sub_obs, name)
+            reset_agents[idx] = True
+
+        rew = cfg.reward
+        running = active & ~terminated
+        r_pred = np.where(running, r_pred, 0.0) if rew.prediction else np.zeros((E, R))
+        terms = {
+            "reward/collision": np.where(collided, rew.collision, 0.0),
+            "reward/success": np.where(success, rew.success, 0.0),
+            "reward/potential": potential,
+            "reward/prediction": r_pred,
+        }
+        reward = terms["reward/collision"] + terms["reward/success"] + potential + r_pred
+        return st, StepOut(
+            obs=obs, reward=reward, terms=terms, terminated=terminated, truncated=truncated,
+            outcome=outcome, ep_steps=ep_steps, ep_length=ep_length, ep_intrusions=ep_intrusions,
+            reset_agents=reset_agents, env_done=env_done, final_obs=final_obs,
+        )  # fmt: skip
+
+    def _respawn(self, st: State, which: np.ndarray, rng: np.random.Generator) -> None:
+        """New start and goal for robots that finished (fixed robots: their own).
+
+        A random robot for which no clear place is found leaves the world until its
+        environment resets (only in scenes too crowded to respawn in).
+        """
+        e, k = np.nonzero(which)
+        fixed = k < self.n_fixed_robots
+        for ee, kk in zip(e[fixed], k[fixed], strict=True):
+            a = self.scenario.robots.fixed[kk]
+            st.robot_pos[ee, kk], st.robot_goal[ee, kk] = a.start, a.goal
+        found = self._spawn(st, e[~fixed], k[~fixed], rng)
+        st.robot_active[e[~fixed][~found], k[~fixed][~found]] = False
+        d = st.robot_goal[e, k] - st.robot_pos[e, k]
+        st.robot_yaw[e, k] = np.arctan2(d[:, 1], d[:, 0])
+        st.goal_dist[e, k] = np.linalg.norm(d, axis=-1)
+        st.robot_vel[e, k] = 0.0
+        st.ep_steps[e, k] = 0
+        st.ep_length[e, k] = 0.0
+        st.ep_intrusions[e, k] = 0
+        # The respawned robot is a new track for every observer, and sees everything anew.
+        st.seen[e, k] = False
+        node = self.robot_node[:, k]  # [R_observer, m]
+        for i in range(self.R):
+            ok = node[i] >= 0
+            st.seen[e[ok], i, node[i, ok]] = False
+
+    # ---------------------------------------------------------------- observe
+    def _observe(self, st: State, envs: np.ndarray | None = None) -> tuple[Observation, np.ndarray]:
+        """Sense (LiDAR, detection) in place for ``envs`` (all if None): updates the tracks."""
+        sub = st if envs is None else st.select_many(envs)
+        cfg = self.cfg
+        E = sub.robot_pos.shape[0]
+        R, N = self.R, self.N
+        circles = np.concatenate(
+            [sub.obstacles, np.concatenate([sub.human_pos, sub.human_radius[..., None]], -1),
+             np.concatenate([sub.robot_pos, sub.robot_radius[..., None]], -1)], 1,
+        )  # fmt: skip
+        valid = np.concatenate([self.static_valid[:E], sub.robot_active], 1)
+        lidar = np.empty((E, R, len(self.ray_angles)))
+        lidar_scan(
+            sub.robot_pos, sub.robot_yaw, circles, valid, self.robot_self_circle, sub.walls,
+            self.ray_angles, cfg.lidar.max_range, lidar,
+        )  # fmt: skip
+        nodes = np.empty((E, R, N, self.node_dim), np.float32)
+        mask = np.empty((E, R, N), bool)
+        r_pred = np.empty((E, R))
+        intruding = np.empty((E, R), bool)
+        det = cfg.detection
+        detect(
+            sub.robot_pos, sub.robot_vel, sub.robot_yaw, sub.robot_radius, sub.robot_active,
+            sub.human_pos, sub.human_radius, sub.seen_pos, sub.seen, cfg.dt, np.deg2rad(det.fov_deg),
+            det.max_range, det.horizon, cfg.reward.collision, cfg.reward.intrusion_distance,
+            nodes, mask, r_pred, intruding,
+        )  # fmt: skip
+        sub.intruding = intruding
+        if envs is not None:
+            st.seen[envs], st.seen_pos[envs], st.intruding[envs] = sub.seen, sub.seen_pos, sub.intruding
+        state = np.empty((E, R, STATE_DIM), np.float32)
+        intrinsic_state(sub.robot_pos, sub.robot_vel, sub.robot_yaw, sub.robot_goal, sub.robot_radius, sub.robot_speed, state)
+        obs = Observation(lidar=lidar.astype(np.float32), state=state, nodes=nodes, mask=mask, active=sub.robot_active.copy())
+        return obs, r_pred

@@ -1,0 +1,350 @@
+"""Social force model of the crowd, batched over environments and compiled with numba.
+
+The model is Helbing & Molnar (1995), "Social force model for pedestrian dynamics", Phys. Rev. E
+51, 4282, in the form of Kreiss's `socialforce` package (the one CrowdNav's social-force policy
+uses). For every active human a, in environment e:
+
+    F_a = (v0_a e_a - v_a) / tau                                 goal attraction
+        + sum_b w(e_a, f_ab) f_ab                                 human-human repulsion
+        + sum_k f_ak + sum_w f_aw                                 obstacle and wall repulsion
+    v_a' = cap(v_a + dt F_a, max_speed_factor * v0_a)
+
+- ``e_a = unit(goal_a - pos_a)`` is the desired direction, ``v0_a`` the preferred speed; the
+  desired velocity is zero when the human stands on its goal (distance below 1e-9 m).
+- Human-human: ``f_ab = -grad_{r_ab} V(b)``, ``V(b) = V0 exp(-b / sigma)``, with the elliptical
+  semi-minor axis ``2b = sqrt((|r_ab| + |r_ab - s_b|)^2 - |s_b|^2)``, ``r_ab = pos_a - pos_b`` and
+  the other's step ``s_b = |v_b| step_time e_b`` (its current speed along its desired direction,
+  as Helbing writes it and `socialforce` computes it). s_b is held fixed while differentiating.
+  The gradient is analytic (``tests/sim/test_social_force.py`` checks it against central finite
+  differences of V):
+
+      grad_r b = (|r| + |r - s|) / (4 b) * (r / |r| + (r - s) / |r - s|)
+
+  ``(|r|+|r-s|)^2 - |s|^2`` is clamped below at 1e-8 (as `socialforce` does), which bounds the
+  force where a stands right in b's step; a pair closer than 1e-9 m exerts no force (no
+  direction). Positions are centres; human radii do not enter the model.
+- Field of view (Helbing's 2 phi = 200 deg, `socialforce`'s ``FieldOfView``): f_ab gets weight 1
+  when b is seen within ``phi`` of a's desired direction (``e_a . (-f_ab) > |f_ab| cos phi``),
+  else ``out_of_view_factor`` (0.5). A human without a desired direction sees everything.
+- Obstacles and walls: ``U(d) = U0 exp(-d / R)``, d the distance from the human's centre to the
+  obstacle's surface (circle: ``|p - c| - r_c``, negative inside; segment: distance to its closest
+  point), force ``-grad U = (U0 / R) exp(-d / R) n`` along the away direction n. A centre exactly
+  at a circle's centre or on a segment gets no force from it.
+- Speed cap: ``max_speed_factor * pref_speed`` (1.3 in `socialforce`), so a human with
+  ``pref_speed = 0`` (a standing human) never moves, pushed or not; it still repels others.
+
+Defaults (``SocialForceConfig``, the `socialforce` package's values): tau = 0.5 s, V0 = 2.1
+m^2/s^2, sigma = 0.3 m, U0 = 10 m^2/s^2, R = 0.2 m, speed cap 1.3, field of view 200 deg with
+out-of-view weight 0.5. The potential's step time is not in the config: like CrowdNav (which
+passes its time step to `socialforce.Simulator`), ``social_force_params`` sets it to the
+simulation dt (0.25 s; `socialforce`'s own default is 0.4 s).
+
+Stability. Integration is explicit (semi-implicit Euler once the caller moves positions with the
+new velocity). At dt = 0.25 s the relaxation factor is dt / tau = 0.5 and the stiffest usual
+contact (a wall at equilibrium distance, stiffness ~ U0/R^2 exp(-d/R) ~ 10 s^-2) gives
+k dt^2 ~ 0.6, well inside the stable range, and the speed cap bounds every step, so no
+sub-stepping is done. The golden-case tests run at dt = 0.25.
+
+Usage (the caller integrates positions)::
+
+    params = social_force_params(cfg.human.social_force, cfg.dt)
+    social_force_velocity(pos, vel, goal, pref_speed, active, obstacles, segments,
+                          params, cfg.dt, out_vel)
+    pos += out_vel * cfg.dt          # out_vel is 0 for inactive humans
+    vel, out_vel = out_vel, vel      # swap buffers
+
+Padding: a circle with radius <= 0 and a segment of zero length are ignored, so environments
+with fewer obstacles or walls pad their rows with zeros. Inactive humans neither move (their
+out_vel is 0) nor repel.
+
+``env_social_force`` is the per-environment kernel (``@njit``, serial) for a fused simulator
+step kernel that runs its own ``prange`` over environments.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+import numpy.typing as npt
+
+from hamron.sim.config import SocialForceConfig
+
+__all__ = [
+    "N_PARAMS",
+    "env_social_force",
+    "social_force_params",
+    "social_force_velocity",
+]
+
+# Layout of the params tuple (all floats):
+# (tau, v0, sigma, u0, r, max_speed_factor, step_time, cos_half_fov, out_of_view_factor)
+N_PARAMS = 9
+
+_EPS = 1e-9  # distances below this have no direction (m)
+_MIN_IN_SQRT = 1e-8  # clamp of (|r|+|r-s|)^2 - |s|^2, as in `socialforce` (m^2)
+_EXP_MIN = -80.0  # exp_neg(x) returns exp(-80) ~ 2e-35 below this
+_LANES = 4  # scratch rows are padded to a multiple of the SIMD width (AVX2: 4 doubles)
+_FAR = 1.0e6  # position of padding entries (m): far from everything, finite
+_PARALLEL_MIN_E = 4  # below this many environments the serial twin is faster (no thread launch)
+
+# fastmath without 'nnan'/'ninf' (the kernel never makes NaN or inf, but must not be allowed to
+# assume so); 'reassoc' lets LLVM vectorise the sums over humans and obstacles.
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# error_model='numpy': no Python ZeroDivisionError checks (they block vectorisation).
+_JIT = dict(fastmath=_FASTMATH, error_model="numpy", nogil=True)
+
+
+def social_force_params(
+    cfg: SocialForceConfig,
+    step_time: float,
+    fov_deg: float = 200.0,
+    out_of_view_factor: float = 0.5,
+) -> tuple[float, ...]:
+    """Pack the model's parameters into the flat float tuple the kernels take.
+
+    ``step_time`` (s) is the Delta t in the elliptical potential's step ``s_b = |v_b| Delta t e_b``;
+    pass the simulation dt (CrowdNav's choice). ``fov_deg`` is Helbing's 2 phi; 360 turns the
+    field-of-view weighting off.
+    """
+    return (
+        float(cfg.tau),
+        float(cfg.v0),
+        float(cfg.sigma),
+        float(cfg.u0),
+        float(cfg.r),
+        float(cfg.max_speed_factor),
+        float(step_time),
+        float(math.cos(math.radians(fov_deg) / 2.0)),
+        float(out_of_view_factor),
+    )
+
+
+@nb.njit(inline="always", cache=True, **_JIT)
+def exp_neg(x):
+    """exp(x) for x <= 0, as straight-line arithmetic so that LLVM can vectorise it (numba has
+    no vector exp without Intel SVML): exp(x) = exp(x / 256)^256, the inner one by its Taylor
+    series to degree 12. Relative error < 1e-13 on [-80, 0]; exp(-80) for x < -80."""
+    y = max(x, _EXP_MIN) * (1.0 / 256.0)  # |y| <= 0.3125
+    p = 1.0 / 479001600.0  # 1/12!
+    p = 1.0 / 39916800.0 + y * p
+    p = 1.0 / 3628800.0 + y * p
+    p = 1.0 / 362880.0 + y * p
+    p = 1.0 / 40320.0 + y * p
+    p = 1.0 / 5040.0 + y * p
+    p = 1.0 / 720.0 + y * p
+    p = 1.0 / 120.0 + y * p
+    p = 1.0 / 24.0 + y * p
+    p = 1.0 / 6.0 + y * p
+    p = 0.5 + y * p
+    p = 1.0 + y * p
+    p = 1.0 + y * p
+    for _ in range(8):  # ^256
+        p = p * p
+    return p
+
+
+@nb.njit(cache=True, **_JIT)
+def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel):
+    """New velocities of environment ``e``'s humans, written to ``out_vel[e]``.
+
+    Shapes as in ``social_force_velocity``. Serial; safe to call from a ``prange`` over e.
+    The others (active humans), circles and walls are first packed into padded
+    structure-of-arrays rows, so that the inner loops run branch-free over a multiple of the
+    SIMD width; padding rows have weight 0 and sit far away.
+    """
+    tau, v0, sigma, u0, rr, max_factor, step_time, cos_phi, out_w = params
+    H = pos.shape[1]
+    O = obstacles.shape[1]
+    W = segments.shape[1]
+    Hp = (H + _LANES - 1) // _LANES * _LANES
+    Op = (O + _LANES - 1) // _LANES * _LANES
+
+    # Scratch, one allocation: rows 0-1 desired direction of every human (index a);
+    # rows 2-7 the active others, packed: x, y, step x, step y, |step|^2, weight.
+    sc = np.empty((8, Hp))  # [8, Hp]
+    ex = sc[0]
+    ey = sc[1]
+    bx = sc[2]
+    by = sc[3]
+    bsx = sc[4]
+    bsy = sc[5]
+    bs2 = sc[6]
+    bw = sc[7]
+    n = 0
+    for b in range(H):
+        gx = goal[e, b, 0] - pos[e, b, 0]
+        gy = goal[e, b, 1] - pos[e, b, 1]
+        gd = math.sqrt(gx * gx + gy * gy)
+        if gd > _EPS:
+            ex[b] = gx / gd
+            ey[b] = gy / gd
+        else:
+            ex[b] = 0.0
+            ey[b] = 0.0
+        if active[e, b]:
+            sp = math.sqrt(vel[e, b, 0] * vel[e, b, 0] + vel[e, b, 1] * vel[e, b, 1]) * step_time
+            bx[n] = pos[e, b, 0]
+            by[n] = pos[e, b, 1]
+            bsx[n] = sp * ex[b]
+            bsy[n] = sp * ey[b]
+            bs2[n] = bsx[n] * bsx[n] + bsy[n] * bsy[n]
+            bw[n] = 1.0
+            n += 1
+    n_pad = (n + _LANES - 1) // _LANES * _LANES
+    for j in range(n, n_pad):
+        bx[j] = _FAR
+        by[j] = _FAR
+        bsx[j] = 0.0
+        bsy[j] = 0.0
+        bs2[j] = 0.0
+        bw[j] = 0.0
+
+    oc = np.empty((3, Op))  # [3, Op] circles, packed: x, y, r
+    m = 0
+    for k in range(O):
+        if obstacles[e, k, 2] > 0.0:
+            oc[0, m] = obstacles[e, k, 0]
+            oc[1, m] = obstacles[e, k, 1]
+            oc[2, m] = obstacles[e, k, 2]
+            m += 1
+    m_pad = (m + _LANES - 1) // _LANES * _LANES
+    for j in range(m, m_pad):
+        oc[0, j] = _FAR
+        oc[1, j] = _FAR
+        oc[2, j] = 0.0
+    cx = oc[0]
+    cy = oc[1]
+    cr = oc[2]
+
+    inv_tau = 1.0 / tau
+    inv_sigma = 1.0 / sigma
+    inv_r = 1.0 / rr
+    cos2 = cos_phi * cos_phi
+    for a in range(H):
+        if not active[e, a]:
+            out_vel[e, a, 0] = 0.0
+            out_vel[e, a, 1] = 0.0
+            continue
+        px = pos[e, a, 0]
+        py = pos[e, a, 1]
+        vx = vel[e, a, 0]
+        vy = vel[e, a, 1]
+        eax = ex[a]
+        eay = ey[a]
+        sees_all = eax == 0.0 and eay == 0.0  # no desired direction: no field of view
+        v0a = pref_speed[e, a]
+
+        # Human-human: h = sum_b w_ab exp(-b/sigma) (|r|+|q|)/sqrt(.) (r/|r| + q/|q|), q = r - s_b;
+        # f_ab = (V0 / (2 sigma)) * that term (see the module docstring).
+        hx = 0.0
+        hy = 0.0
+        for j in range(n_pad):
+            rx = px - bx[j]
+            ry = py - by[j]
+            qx = rx - bsx[j]
+            qy = ry - bsy[j]
+            n1 = math.sqrt(rx * rx + ry * ry)
+            n2 = math.sqrt(qx * qx + qy * qy)
+            nsum = n1 + n2
+            sq = math.sqrt(max(nsum * nsum - bs2[j], _MIN_IN_SQRT))  # = 2b
+            n1c = max(n1, _EPS)
+            n2c = max(n2, _EPS)
+            inv = 1.0 / (n1c * n2c * sq)  # one division for 1/|r|, 1/|q|, 1/sqrt(.)
+            i1 = n2c * sq * inv if n1 >= _EPS else 0.0
+            i2 = n1c * sq * inv if n2 >= _EPS else 0.0
+            gx = rx * i1 + qx * i2
+            gy = ry * i1 + qy * i2
+            # In view: e_a . (-f_ab) > |f_ab| cos(phi), squared to avoid a sqrt (f_ab ~ g).
+            c = -(eax * gx + eay * gy)
+            g2c = (gx * gx + gy * gy) * cos2
+            if cos_phi < 0.0:
+                in_view = (c >= 0.0) | (c * c < g2c)
+            else:
+                in_view = (c > 0.0) & (c * c > g2c)
+            w = 1.0 if (in_view | sees_all) else out_w
+            w = w * bw[j] if n1 >= _EPS else 0.0  # self and coincident pairs: no force
+            coef = w * exp_neg(-0.5 * sq * inv_sigma) * nsum * n1c * n2c * inv
+            hx += coef * gx
+            hy += coef * gy
+
+        # Circles: sum_k exp(-(|p-c|-r_c)/R) (p-c)/|p-c|; force = (U0/R) * that.
+        ox = 0.0
+        oy = 0.0
+        for k in range(m_pad):
+            dx = px - cx[k]
+            dy = py - cy[k]
+            dc = math.sqrt(dx * dx + dy * dy)
+            mag = exp_neg(-(dc - cr[k]) * inv_r) / max(dc, _EPS)
+            mag = mag if dc >= _EPS else 0.0
+            ox += mag * dx
+            oy += mag * dy
+        # Walls: the same with the distance to the segment's closest point.
+        for k in range(W):
+            x1 = segments[e, k, 0]
+            y1 = segments[e, k, 1]
+            ux = segments[e, k, 2] - x1
+            uy = segments[e, k, 3] - y1
+            l2 = ux * ux + uy * uy
+            t = ((px - x1) * ux + (py - y1) * uy) / max(l2, 1e-300)
+            t = min(max(t, 0.0), 1.0)
+            dx = px - (x1 + t * ux)
+            dy = py - (y1 + t * uy)
+            d = math.sqrt(dx * dx + dy * dy)
+            mag = exp_neg(-d * inv_r) / max(d, _EPS)
+            mag = mag if (d >= _EPS and l2 > 0.0) else 0.0
+            ox += mag * dx
+            oy += mag * dy
+
+        fx = (v0a * eax - vx) * inv_tau + (0.5 * v0 * inv_sigma) * hx + (u0 * inv_r) * ox
+        fy = (v0a * eay - vy) * inv_tau + (0.5 * v0 * inv_sigma) * hy + (u0 * inv_r) * oy
+
+        # Integrate the velocity and cap the speed.
+        nvx = vx + dt * fx
+        nvy = vy + dt * fy
+        cap = max_factor * v0a
+        sp = math.sqrt(nvx * nvx + nvy * nvy)
+        if sp > cap:
+            scale = cap / sp  # sp > cap >= 0
+            nvx *= scale
+            nvy *= scale
+        out_vel[e, a, 0] = nvx
+        out_vel[e, a, 1] = nvy
+
+
+@nb.njit(cache=True, **_JIT)
+def _velocity_serial(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel):
+    for e in range(pos.shape[0]):
+        env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)
+
+
+# No cache=True on the parallel twin: numba's cache can hand back the serial compilation (DESIGN.md).
+@nb.njit(parallel=True, **_JIT)
+def _velocity_parallel(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel):
+    for e in nb.prange(pos.shape[0]):
+        env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)
+
+
+def social_force_velocity(
+    pos: npt.NDArray[np.float64],  # [E, H, 2] world frame (m)
+    vel: npt.NDArray[np.float64],  # [E, H, 2] current velocity (m/s)
+    goal: npt.NDArray[np.float64],  # [E, H, 2] goal position (m)
+    pref_speed: npt.NDArray[np.float64],  # [E, H] preferred speed (m/s); 0: standing human
+    active: npt.NDArray[np.bool_],  # [E, H] False: ignored, neither moves nor repels
+    obstacles: npt.NDArray[np.float64],  # [E, O, 3] circles (x, y, r); r <= 0 is padding
+    segments: npt.NDArray[np.float64],  # [E, W, 4] walls (x1, y1, x2, y2); zero length is padding
+    params: tuple[float, ...],  # from social_force_params, N_PARAMS floats
+    dt: float,  # time step (s)
+    out_vel: npt.NDArray[np.float64],  # [E, H, 2] written: new velocity (0 where inactive)
+) -> None:
+    """One social-force velocity update for every human of every environment (see module doc).
+
+    Writes ``out_vel`` (which must not alias ``vel``); the caller then moves positions,
+    ``pos += out_vel * dt``. Arrays must be C-contiguous float64 (``active`` bool); O or W may be
+    0. Environments run in parallel (numba ``prange``) from ``_PARALLEL_MIN_E`` environments up.
+    """
+    if pos.shape[0] >= _PARALLEL_MIN_E:
+        _velocity_parallel(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)
+    else:
+        _velocity_serial(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)

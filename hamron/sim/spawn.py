@@ -1,0 +1,124 @@
+"""Compiled rejection sampling of robot starts and goals (resets and respawns).
+
+Respawns happen every few steps somewhere in a training batch, so drawing them must cost
+microseconds: this kernel draws candidates one at a time from the caller's
+``np.random.Generator`` (numba shares its bit generator, so results follow the seed) and checks
+each against the world with plain loops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+
+
+@nb.njit(cache=True)
+def _segment_distance(px, py, seg):
+    ax, ay, bx, by = seg[0], seg[1], seg[2], seg[3]
+    ux, uy = bx - ax, by - ay
+    L = ux * ux + uy * uy
+    t = 0.0 if L <= 0.0 else ((px - ax) * ux + (py - ay) * uy) / L
+    t = min(1.0, max(0.0, t))
+    return math.hypot(px - ax - t * ux, py - ay - t * uy)
+
+
+@nb.njit(cache=True)
+def _clear_of_static(px, py, r, margin, obstacles, walls):
+    for o in range(obstacles.shape[0]):
+        if math.hypot(px - obstacles[o, 0], py - obstacles[o, 1]) < obstacles[o, 2] + r + margin:
+            return False
+    for w in range(walls.shape[0]):
+        if _segment_distance(px, py, walls[w]) < r + margin:
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def spawn_robots(rng, envs, robots, pos, goal, radius, placed, human_pos, human_radius, obstacles,
+                 walls, half, min_goal_distance, margin, human_margin, tries, found):
+    """Draw start and goal for robot ``robots[m]`` of env ``envs[m]``, for each row m in order.
+
+    pos, goal [E, R, 2] and placed [E, R] are updated in place (a placed robot blocks the later
+    rows of its env). A start keeps clear of obstacles, walls, humans (with an extra
+    ``human_margin``: they move) and placed robots; a goal of obstacles, walls and the goals of
+    placed robots, at least ``min_goal_distance`` from the start. found [m] says which rows
+    succeeded within ``tries`` candidates.
+    """
+    for m in range(envs.shape[0]):
+        e, k = envs[m], robots[m]
+        r = radius[e, k]
+        lim = half - r
+        found[m] = False
+        placed[e, k] = False
+        for _ in range(tries):
+            sx, sy = rng.uniform(-lim, lim), rng.uniform(-lim, lim)
+            gx, gy = rng.uniform(-lim, lim), rng.uniform(-lim, lim)
+            if math.hypot(gx - sx, gy - sy) < min_goal_distance:
+                continue
+            if not _clear_of_static(sx, sy, r, margin, obstacles[e], walls[e]):
+                continue
+            if not _clear_of_static(gx, gy, r, margin, obstacles[e], walls[e]):
+                continue
+            ok = True
+            for h in range(human_pos.shape[1]):
+                d = math.hypot(sx - human_pos[e, h, 0], sy - human_pos[e, h, 1])
+                if d < human_radius[e, h] + r + margin + human_margin:
+                    ok = False
+                    break
+            for j in range(pos.shape[1]):
+                if not ok:
+                    break
+                if j == k or not placed[e, j]:
+                    continue
+                if math.hypot(sx - pos[e, j, 0], sy - pos[e, j, 1]) < radius[e, j] + r + margin:
+                    ok = False
+                if math.hypot(gx - goal[e, j, 0], gy - goal[e, j, 1]) < radius[e, j] + r + margin:
+                    ok = False
+            if ok:
+                pos[e, k, 0], pos[e, k, 1] = sx, sy
+                goal[e, k, 0], goal[e, k, 1] = gx, gy
+                placed[e, k] = True
+                found[m] = True
+                break
+
+
+CIRCLE_CROSSING, SQUARE_CROSSING, STATIC = 0, 1, 2
+HUMAN_MODES = {"circle_crossing": CIRCLE_CROSSING, "square_crossing": SQUARE_CROSSING, "static": STATIC}
+
+
+@nb.njit(cache=True)
+def refresh_human_goals(rng, mode, n_fixed, pos, goal, start, speed, radius, obstacles, walls, half,
+                        tolerance, inset, margin, tries):
+    """Give every walking human that reached its goal a new one, in place.
+
+    Fixed humans (index < n_fixed) walk back to where they came from. Random walkers get a goal
+    on the far side: circle crossing, the opposite point of the circle of radius half - inset
+    (jittered by up to 0.6 rad); square crossing, a random point on the opposite side. A goal is
+    drawn until it is clear of obstacles and walls; after ``tries`` misses the human walks back
+    to its start instead (known to be clear).
+    """
+    rc = half - inset
+    for e in range(pos.shape[0]):
+        for h in range(pos.shape[1]):
+            if speed[e, h] <= 0.0:
+                continue
+            px, py = pos[e, h, 0], pos[e, h, 1]
+            if math.hypot(px - goal[e, h, 0], py - goal[e, h, 1]) >= tolerance:
+                continue
+            old_x, old_y = goal[e, h, 0], goal[e, h, 1]
+            nx, ny = start[e, h, 0], start[e, h, 1]
+            if h >= n_fixed and mode != STATIC:
+                for _ in range(tries):
+                    if mode == CIRCLE_CROSSING:
+                        theta = math.atan2(-py, -px) + rng.uniform(-0.6, 0.6)
+                        gx, gy = rc * math.cos(theta), rc * math.sin(theta)
+                    elif abs(px) >= abs(py):  # square crossing, left <-> right
+                        gx, gy = -math.copysign(rc, px), rng.uniform(-rc, rc)
+                    else:  # square crossing, bottom <-> top
+                        gx, gy = rng.uniform(-rc, rc), -math.copysign(rc, py)
+                    if _clear_of_static(gx, gy, radius[e, h], margin, obstacles[e], walls[e]):
+                        nx, ny = gx, gy
+                        break
+            goal[e, h, 0], goal[e, h, 1] = nx, ny
+            start[e, h, 0], start[e, h, 1] = old_x, old_y

@@ -1,0 +1,23 @@
+"""Small builders shared by the tests."""
+
+from __future__ import annotations
+
+from hamron.sim.config import SimConfig
+from hamron.sim.scenario import Scenario
+
+
+def make_scenario(robots, humans=(), obstacles=(), walls=(), arena_size=12.0, human_mode="static", random_humans=0, **sim) -> Scenario:
+    """A scenario with fixed entities: robots/humans as ((x, y), (gx, gy)), obstacles as (x, y, r),
+    walls as (x1, y1, x2, y2); ``sim`` overrides SimConfig fields (nested ones as dicts)."""
+    cfg = SimConfig.model_validate(sim)
+    return Scenario.model_validate(
+        {
+            "name": "test",
+            "arena_size": arena_size,
+            "walls": [{"start": w[:2], "end": w[2:]} for w in walls],
+            "obstacles": {"fixed": [{"x": o[0], "y": o[1], "radius": o[2]} for o in obstacles]},
+            "humans": {"mode": human_mode, "count": random_humans, "fixed": [{"start": s, "goal": g} for s, g in humans]},
+            "robots": {"fixed": [{"start": s, "goal": g} for s, g in robots]},
+            "sim": cfg.model_dump(),
+        }
+    )
