@@ -50,7 +50,7 @@ def circle_toi(px, py, vx, vy, rad):
     if C <= 0.0:
         return 0.0
     B = px * vx + py * vy
-    if B > 1.0:
+    if B >= 0.0:
         return _INF  # not approaching (also covers no relative motion)
     A = vx * vx + vy * vy
     disc = B * B - A * C
@@ -121,7 +121,7 @@ def _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid,
                 if c == me or not circ_valid[e, c]:
                     continue
                 s = circle_toi(px - circ_p0[e, c, 0], py - circ_p0[e, c, 1],
-                               dx - circ_disp[e, c, 0], dy - circ_disp[e, c, 1],
+                               dx, dy,
                                ra + circ_r[e, c])
                 if s < best:
                     best = s

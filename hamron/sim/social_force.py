@@ -90,8 +90,10 @@ _FAR = 1.0e6  # position of padding entries (m): far from everything, finite
 _PARALLEL_MIN_E = 4  # below this many environments the serial twin is faster (no thread launch)
 
 # fastmath without 'nnan'/'ninf' (the kernel never makes NaN or inf, but must not be allowed to
-# assume so); 'reassoc' lets LLVM vectorise the sums over humans and obstacles.
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# assume so) and without 'reassoc': with it LLVM vectorised the sums differently in a cached and
+# a fresh compilation (results 1 ulp apart between runs). The sums are instead done in a fixed
+# order over per-term scratch rows, and only the element-wise loops are vectorised.
+_FASTMATH = {"nsz", "arcp", "contract", "afn"}
 # error_model='numpy': no Python ZeroDivisionError checks (they block vectorisation).
 _JIT = dict(fastmath=_FASTMATH, error_model="numpy", nogil=True)
 
@@ -162,8 +164,9 @@ def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments,
     Op = (O + _LANES - 1) // _LANES * _LANES
 
     # Scratch, one allocation: rows 0-1 desired direction of every human (index a);
-    # rows 2-7 the active others, packed: x, y, step x, step y, |step|^2, weight.
-    sc = np.empty((8, Hp))  # [8, Hp]
+    # rows 2-7 the active others, packed: x, y, step x, step y, |step|^2, weight;
+    # rows 8-9 the current human's per-other force terms.
+    sc = np.empty((10, Hp))  # [10, Hp]
     ex = sc[0]
     ey = sc[1]
     bx = sc[2]
@@ -172,6 +175,8 @@ def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments,
     bsy = sc[5]
     bs2 = sc[6]
     bw = sc[7]
+    tx = sc[8]
+    ty = sc[9]
     n = 0
     for b in range(H):
         gx = goal[e, b, 0] - pos[e, b, 0]
@@ -201,7 +206,7 @@ def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments,
         bs2[j] = 0.0
         bw[j] = 0.0
 
-    oc = np.empty((3, Op))  # [3, Op] circles, packed: x, y, r
+    oc = np.empty((5, Op))  # [5, Op] circles, packed: x, y, r; then per-circle force terms
     m = 0
     for k in range(O):
         if obstacles[e, k, 2] > 0.0:
@@ -217,6 +222,8 @@ def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments,
     cx = oc[0]
     cy = oc[1]
     cr = oc[2]
+    kx = oc[3]
+    ky = oc[4]
 
     inv_tau = 1.0 / tau
     inv_sigma = 1.0 / sigma
@@ -238,8 +245,6 @@ def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments,
 
         # Human-human: h = sum_b w_ab exp(-b/sigma) (|r|+|q|)/sqrt(.) (r/|r| + q/|q|), q = r - s_b;
         # f_ab = (V0 / (2 sigma)) * that term (see the module docstring).
-        hx = 0.0
-        hy = 0.0
         for j in range(n_pad):
             rx = px - bx[j]
             ry = py - by[j]
@@ -266,20 +271,28 @@ def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments,
             w = 1.0 if (in_view | sees_all) else out_w
             w = w * bw[j] if n1 >= _EPS else 0.0  # self and coincident pairs: no force
             coef = w * exp_neg(-0.5 * sq * inv_sigma) * nsum * n1c * n2c * inv
-            hx += coef * gx
-            hy += coef * gy
+            tx[j] = coef * gx
+            ty[j] = coef * gy
+        hx = 0.0
+        hy = 0.0
+        for j in range(n_pad):
+            hx += tx[j]
+            hy += ty[j]
 
         # Circles: sum_k exp(-(|p-c|-r_c)/R) (p-c)/|p-c|; force = (U0/R) * that.
-        ox = 0.0
-        oy = 0.0
         for k in range(m_pad):
             dx = px - cx[k]
             dy = py - cy[k]
             dc = math.sqrt(dx * dx + dy * dy)
             mag = exp_neg(-(dc - cr[k]) * inv_r) / max(dc, _EPS)
             mag = mag if dc >= _EPS else 0.0
-            ox += mag * dx
-            oy += mag * dy
+            kx[k] = mag * dx
+            ky[k] = mag * dy
+        ox = 0.0
+        oy = 0.0
+        for k in range(m_pad):
+            ox += kx[k]
+            oy += ky[k]
         # Walls: the same with the distance to the segment's closest point.
         for k in range(W):
             x1 = segments[e, k, 0]
