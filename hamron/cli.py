@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from hamron.train.cli import add_train_parser
+
 
 def _scenario(args):
     from hamron.sim.scenario import load_scenario
@@ -95,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--out", default=None, help="PNG path (default: NAME.png)")
     sh.add_argument("--seed", type=int, default=0)
     sh.set_defaults(func=cmd_scenario_show)
+
+    add_train_parser(sub)
 
     return p
 

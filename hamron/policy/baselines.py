@@ -94,6 +94,22 @@ def _clip_speed(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     return v * scale[:, None]
 
 
+def look_before_moving(
+    v: np.ndarray, fov_deg: float, margin_deg: float, blind_speed: float
+) -> np.ndarray:
+    """Cut to ``blind_speed`` every velocity ``v [B, 2]`` (robot frame) that points more than
+    ``fov_deg / 2 - margin_deg`` off the heading, where the LiDAR does not look: the robot's yaw
+    follows its velocity, so the slow step turns it to see before it drives there. A no-op
+    when the limit reaches 180 deg."""
+    limit = math.radians(fov_deg / 2 - margin_deg)
+    if limit >= math.pi:
+        return v
+    v = v.copy()
+    blind = np.abs(np.arctan2(v[:, 1], v[:, 0])) > limit  # [B]
+    v[blind] = _clip_speed(v[blind], np.full(int(blind.sum()), blind_speed))
+    return v
+
+
 class _LidarPolicy(Policy):
     """Shared set-up: ray directions for the configured LiDAR."""
 
@@ -143,6 +159,10 @@ class SocialForceParams:
     from its nearest point, as the socialforce package does for an obstacle's point set."""
     agent_filter_tol: float = 0.15
     """Hits within a visible agent's radius plus this (m) are that agent, not geometry."""
+    blind_margin_deg: float = 30.0
+    """As :attr:`OrcaParams.blind_margin_deg`: turn to look before moving where the LiDAR is blind."""
+    blind_speed: float = 0.05
+    """Speed (m/s) of such a turn-to-look step."""
 
 
 @njit(cache=True)
@@ -263,6 +283,7 @@ class SocialForcePolicy(_LidarPolicy):
             math.cos(math.radians(p.view_angle_deg)), p.out_of_view_weight,
             p.obstacle_dist, p.cluster_gap, p.agent_filter_tol, out,
         )  # fmt: skip
+        out = look_before_moving(out, self.sim.lidar.fov_deg, p.blind_margin_deg, p.blind_speed)
         return _clip_speed(out, inp.pref_speed).astype(np.float32)
 
 
@@ -330,6 +351,8 @@ class OrcaPolicy(_LidarPolicy):
         super().__init__(sim)
         self.params = params if params is not None else OrcaParams()
         self.rng = np.random.default_rng(seed)
+        self.last_feasible: np.ndarray | None = None
+        """[B] bool after each ``act``: whether every ORCA constraint was met (diagnostics)."""
 
     def act(self, obs: Observation) -> np.ndarray:
         inp = _inputs(obs)
@@ -337,6 +360,7 @@ class OrcaPolicy(_LidarPolicy):
         p = self.params
         B = inp.active.shape[0]
         out = np.zeros((B, 2))
+        self.last_feasible = np.ones(B, bool)
         bias = np.full(B, math.radians(p.right_bias_deg))
         if p.jitter_deg > 0:
             bias += self.rng.uniform(-1.0, 1.0, B) * math.radians(p.jitter_deg)
@@ -349,12 +373,9 @@ class OrcaPolicy(_LidarPolicy):
             int(p.max_obstacle_points),
             float(p.obstacle_radius), float(p.agent_filter_tol), float(p.safety_margin),
             float(p.robot_responsibility), float(p.human_responsibility),
-            bias, math.radians(p.blocked_bias_deg), out,
+            bias, math.radians(p.blocked_bias_deg), out, self.last_feasible,
         )  # fmt: skip
-        limit = math.radians(self.sim.lidar.fov_deg / 2 - p.blind_margin_deg)
-        if limit < math.pi:
-            blind = np.abs(np.arctan2(out[:, 1], out[:, 0])) > limit  # [B]
-            out[blind] = _clip_speed(out[blind], np.full(int(blind.sum()), p.blind_speed))
+        out = look_before_moving(out, self.sim.lidar.fov_deg, p.blind_margin_deg, p.blind_speed)
         return _clip_speed(out, inp.pref_speed).astype(np.float32)
 
 
@@ -386,6 +407,7 @@ __all__ = [
     "SocialForceParams",
     "SocialForcePolicy",
     "StraightToGoal",
+    "look_before_moving",
     "make_baseline",
     "preferred_velocity",
 ]

@@ -69,8 +69,8 @@ from hamron.sim.observation import (
 
 
 class HamronNetConfig(BaseModel):
-    """Sizes and input scales of :class:`HamronNet`. Lean defaults (~0.3M parameters) so that a
-    PPO update is fast on a 2-core CPU. Build it from a simulator config with :meth:`from_sim`."""
+    """Sizes and input scales of :class:`HamronNet`. Lean defaults (~0.2M parameters) so that a
+    PPO update is fast on a 2-core CPU (``bench/net_bench.py`` times other sizes with ``--set``). Build it from a simulator config with :meth:`from_sim`."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -84,9 +84,11 @@ class HamronNetConfig(BaseModel):
     speed_scale: float = Field(1.0, gt=0, description="Speeds (velocity, preferred speed) are divided by it (m/s).")
 
     # LiDAR encoder: 4 conv layers, multi-scale kernels, strides shrink the scan.
-    lidar_channels: tuple[int, int, int, int] = Field((16, 32, 32, 32), description="Conv output channels.")
+    lidar_channels: tuple[int, int, int, int] = Field((8, 16, 32, 32), description="Conv output channels.")
     lidar_kernels: tuple[int, int, int, int] = Field((7, 5, 5, 3), description="Conv kernel sizes.")
-    lidar_strides: tuple[int, int, int, int] = Field((3, 2, 2, 1), description="Conv strides.")
+    lidar_strides: tuple[int, int, int, int] = Field(
+        (3, 2, 2, 2), description="Conv strides (230 rays -> 75 -> 36 -> 16 -> 7 positions)."
+    )
     lidar_features: int = Field(128, ge=1, description="LiDAR feature width (linear layer after the convs).")
 
     # Intrinsic state encoder.
@@ -94,8 +96,12 @@ class HamronNetConfig(BaseModel):
     state_features: int = Field(64, ge=1, description="State feature width.")
 
     # Interaction filter and crowd graph.
-    node_embed: int = Field(64, ge=1, description="Node embedding width D (both GAT layers).")
-    gat_heads: int = Field(2, ge=1, description="Attention heads per GAT layer; must divide node_embed.")
+    node_embed: int = Field(
+        32, ge=1, description="Node embedding width D (both GAT layers); cost grows ~D^2 per node."
+    )
+    gat_heads: int = Field(
+        1, ge=1, description="Attention heads per GAT layer (must divide node_embed); 2 cost ~1.6x."
+    )
     keep_hidden: int = Field(32, ge=1, description="Hidden width of the keep/drop logit MLP.")
     gumbel_tau: float = Field(1.0, gt=0, description="Gumbel-softmax temperature (training mode).")
     keep_bias_init: float = Field(
@@ -278,8 +284,9 @@ class HamronNet(nn.Module):
         # Node input: type one-hot, radius, trajectory (scaled), plus |p0| (scaled).
         node_in = cfg.node_dim + 1
         self.node_mlp = nn.Sequential(_layer(node_in, D), nn.ReLU(), _layer(D, D), nn.ReLU())
-        # GAT 1 (all pairs).
-        self.qkv1 = _layer(D, 3 * D, gain=1.0)
+        # GAT 1 (all pairs). Separate q/k/v layers: contiguous outputs for bmm, and no
+        # slice backward (each would zero-fill a [M, N, 3D] gradient).
+        self.q1, self.k1, self.v1 = (_layer(D, D, gain=1.0) for _ in range(3))
         self.o1 = _layer(D, D)
         # Keep/drop logits per edge ego <- j: MLP over [h1_ego, h1_j], with its first layer
         # split so the ego half is computed once per agent, not once per node.
@@ -290,8 +297,7 @@ class HamronNet(nn.Module):
         with torch.no_grad():  # p(keep) starts near sigmoid(keep_bias_init)
             self.keep_out.bias[0] = cfg.keep_bias_init
         # GAT 2 (ego query over the kept nodes).
-        self.q2 = _layer(D, D, gain=1.0)
-        self.kv2 = _layer(D, 2 * D, gain=1.0)
+        self.q2, self.k2, self.v2 = (_layer(D, D, gain=1.0) for _ in range(3))
         self.o2 = _layer(D, D)
 
         joint = D + cfg.lidar_features + cfg.state_features
@@ -322,11 +328,13 @@ class HamronNet(nn.Module):
         ego embedding ``[M, D]``, attention, keep, keep_prob ``[M, N]``, noise ``[M, N, 2]``."""
         M, N, _ = nodes.shape
         heads, dh = self.heads, self.dh
+        scale = 1.0 / math.sqrt(dh)
         # Node 0 always takes part (it is the ego; forcing it also keeps an inactive agent's
         # all-False mask from producing an empty softmax).
-        mask = mask.clone()
-        mask[:, 0] = True
-        maskf = mask.to(nodes.dtype)
+        ego_col = torch.zeros(N, dtype=torch.bool, device=nodes.device)
+        ego_col[0] = True
+        mask = mask | ego_col
+        maskf = mask.to(torch.float32)
 
         # Zero hidden nodes so that their features (even NaN) cannot leak into anything.
         x = torch.where(mask.unsqueeze(-1), nodes, 0.0) * self.node_scale  # [M, N, F]
@@ -334,45 +342,55 @@ class HamronNet(nn.Module):
         x = torch.cat([x, p0.norm(dim=-1, keepdim=True)], -1)  # [M, N, F + 1]
         x = self.node_mlp(x)  # [M, N, D]
 
-        # GAT 1: all pairs i <- j over the visible j.
-        q, k, v = self.qkv1(x).view(M, N, 3, heads, dh).permute(2, 0, 3, 1, 4)  # [M, h, N, dh]
-        scores = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(dh))  # [M, h, N(i), N(j)]
-        scores = scores.masked_fill(~mask[:, None, None, :], float("-inf"))
-        att = torch.softmax(scores, dim=-1)  # [M, h, N, N]; masked j get exactly 0
-        msg = (att @ v).transpose(1, 2).reshape(M, N, heads * dh)  # [M, N, D]
+        # GAT 1: every node i attends over the visible nodes j. Scores are laid out
+        # [M, N_j, N_i] and normalised over dim 1: softmax over a short last axis vectorises
+        # badly on CPU (3x slower here). Heads are column slices, which BLAS takes as they are.
+        q, k, v = self.q1(x), self.k1(x), self.v1(x)  # [M, N, D] each
+        key_bias = torch.where(mask, 0.0, float("-inf")).unsqueeze(-1)  # [M, N_j, 1]
+        msgs, attention = [], 0.0
+        for hd in range(heads):
+            sl = slice(hd * dh, (hd + 1) * dh)
+            scores = torch.baddbmm(key_bias, k[..., sl], q[..., sl].transpose(1, 2), alpha=scale)
+            att = torch.softmax(scores.float(), dim=1)  # [M, N_j, N_i]; masked j exactly 0
+            msgs.append(torch.bmm(att.transpose(1, 2).to(v.dtype), v[..., sl]))  # [M, N_i, dh]
+            attention = attention + att[:, :, 0]  # the ego's (i = 0) attention over j
+        attention = attention / heads  # [M, N]
+        msg = torch.cat(msgs, -1) if heads > 1 else msgs[0]  # [M, N, D]
         h1 = x + F.relu(self.o1(msg))  # [M, N, D]
         h1_ego = h1[:, 0]  # [M, D]; one select (each select's backward zero-fills [M, N, D])
-        attention = att[:, :, 0, :].mean(1)  # [M, N] ego row
 
         # Interaction filter: (keep, drop) logits per edge ego <- j.
         hid = F.relu(self.keep_j(h1) + self.keep_ego(h1_ego).unsqueeze(1))  # [M, N, K]
         logits = self.keep_out(hid).float()  # [M, N, 2]
-        probs = torch.softmax(logits, -1)
+        # Two classes: softmax(l)[keep] = sigmoid(l_keep - l_drop), much cheaper on CPU.
+        probs_keep = torch.sigmoid(logits[..., 0] - logits[..., 1])  # [M, N]
         if deterministic:
-            soft, noise = probs, None
+            soft_keep, noise = probs_keep, None
         else:
             if noise is None:
                 noise = sample_gumbel(logits.shape, device=logits.device)
-            soft = torch.softmax((logits + noise) / self.cfg.gumbel_tau, -1)
-        hard = (soft[..., 0] >= soft[..., 1]).to(soft.dtype)  # [M, N] 1 = keep
-        keep = hard + (soft[..., 0] - soft[..., 0].detach())  # straight-through
-        ego_col = torch.zeros(N, dtype=torch.bool, device=nodes.device)
-        ego_col[0] = True
+            z = logits + noise
+            soft_keep = torch.sigmoid((z[..., 0] - z[..., 1]) / self.cfg.gumbel_tau)
+        hard = (soft_keep >= 0.5).to(soft_keep.dtype)  # [M, N] 1 = keep (argmax)
+        keep = hard + (soft_keep - soft_keep.detach())  # straight-through
         keep = torch.where(ego_col, 1.0, keep * maskf)  # ego kept, invisible dropped
-        keep_prob = torch.where(ego_col, 1.0, probs[..., 0] * maskf)
+        keep_prob = torch.where(ego_col, 1.0, probs_keep * maskf)
 
         # GAT 2: the ego's query over the kept nodes of the sparse graph.
-        q2 = self.q2(h1_ego).view(M, heads, 1, dh)  # [M, h, 1, dh]
-        k2, v2 = self.kv2(h1).view(M, N, 2, heads, dh).permute(2, 0, 3, 1, 4)  # [M, h, N, dh]
-        e = (q2 @ k2.transpose(-1, -2)).squeeze(2) * (1.0 / math.sqrt(dh))  # [M, h, N]
-        e = e.float()
-        kept = (keep.detach() > 0.5).unsqueeze(1)  # [M, 1, N]
-        m = e.detach().masked_fill(~kept, float("-inf")).amax(-1, keepdim=True)  # finite (ego)
-        # Weight by keep (not a boolean mask) so the straight-through gradient reaches the
-        # filter; the clamp keeps exp finite for dropped edges, whose weight is 0 * finite.
-        w = torch.exp((e - m).clamp(max=20.0)) * keep.unsqueeze(1)  # [M, h, N]
-        alpha = w / w.sum(-1, keepdim=True)
-        out2 = (alpha.unsqueeze(2).to(v2.dtype) @ v2).reshape(M, heads * dh)  # [M, D]
+        q2 = self.q2(h1_ego)  # [M, D]
+        k2, v2 = self.k2(h1), self.v2(h1)  # [M, N, D]
+        kept = keep.detach() > 0.5  # [M, N]
+        outs = []
+        for hd in range(heads):
+            sl = slice(hd * dh, (hd + 1) * dh)
+            e = torch.bmm(k2[..., sl], q2[:, sl, None]).squeeze(-1).float() * scale  # [M, N]
+            m = e.detach().masked_fill(~kept, float("-inf")).amax(-1, keepdim=True)  # ego: finite
+            # Weight by keep (not a boolean mask) so the straight-through gradient reaches the
+            # filter; the clamp keeps exp finite for dropped edges, whose weight is 0 * finite.
+            w = torch.exp((e - m).clamp(max=20.0)) * keep  # [M, N]
+            alpha = w / w.sum(-1, keepdim=True)
+            outs.append(torch.bmm(alpha.unsqueeze(1).to(v2.dtype), v2[..., sl]).squeeze(1))
+        out2 = torch.cat(outs, -1) if heads > 1 else outs[0]  # [M, D]
         ego = h1_ego + F.relu(self.o2(out2))  # [M, D]
         return ego, attention, keep, keep_prob, noise
 
@@ -423,6 +441,7 @@ class HamronNet(nn.Module):
             gumbel_noise: ``[B, N, 2]`` noise to use instead of sampling (stochastic mode only).
         """
         det = self._mode(deterministic_mask)
+        mask = mask.bool()
         if h is None:
             h = self.initial_state(lidar.shape[0], lidar.device)
         joint, attention, keep, keep_prob, noise = self._encode(lidar, state, nodes, mask, det, gumbel_noise)
@@ -452,6 +471,7 @@ class HamronNet(nn.Module):
         """
         det = self._mode(deterministic_mask)
         T, B = lidar.shape[:2]
+        mask, starts = mask.bool(), starts.bool()
         flat = lambda a: None if a is None else a.reshape(T * B, *a.shape[2:])  # noqa: E731
         joint, attention, keep, keep_prob, noise = self._encode(
             flat(lidar), flat(state), flat(nodes), flat(mask), det, flat(gumbel_noise)
@@ -539,7 +559,9 @@ class HamronPolicy(Policy):
         # Clip to the robot's preferred speed (norm), zero for robots out of the world.
         v_max = obs.state[:, S["pref_speed"]].astype(np.float64)
         norm = np.linalg.norm(action, axis=-1)
-        action *= (np.minimum(1.0, v_max / np.maximum(norm, 1e-12)) * obs.active)[:, None]
+        # (1 - 1e-12): rounding in the rescale must not leave the norm a hair above v_max.
+        scale = np.where(norm > v_max, v_max / np.maximum(norm, 1e-12) * (1.0 - 1e-12), 1.0)
+        action *= (scale * obs.active)[:, None]
         self.last_attention = out.attention.float().cpu().numpy()
         self.last_keep = out.keep.float().cpu().numpy()
         self.last_value = out.value.float().cpu().numpy()

@@ -320,7 +320,8 @@ def orca_batch(
     human_responsibility,
     bias_angle,  # [B] clockwise turn of the preferred velocity when constrained (rad)
     blocked_bias,  # extra clockwise turn when fully blocked (rad)
-    out,  # [B, 2]
+    out,  # [B, 2] the velocities
+    feasible,  # [B] bool: whether every ORCA half-plane could be met
 ):
     """ORCA for every agent of a flat observation batch; writes robot-frame velocities to ``out``."""
     B = lidar.shape[0]
@@ -338,6 +339,7 @@ def orca_batch(
         if not active[b]:
             out[b, 0] = 0.0
             out[b, 1] = 0.0
+            feasible[b] = True
             continue
         gx, gy = goal[b, 0], goal[b, 1]
         vax, vay = vel[b, 0], vel[b, 1]
@@ -400,7 +402,7 @@ def orca_batch(
             nrm[count, 0], nrm[count, 1] = nx, ny
             count += 1
             taken += 1
-        _, vx, vy = solve(q, nrm, count, n_hard, vmax, pvx, pvy)
+        ok, vx, vy = solve(q, nrm, count, n_hard, vmax, pvx, pvy)
         if (vx - pvx) ** 2 + (vy - pvy) ** 2 > 1e-8:
             # Constrained: aim a little to the right. A symmetric scene (e.g. robots on a circle)
             # gives a mirror-symmetric constraint set whose optimum is pure braking: a deadlock.
@@ -411,7 +413,8 @@ def orca_batch(
             bc, bs = math.cos(ang), math.sin(ang)
             bx = bc * pvx + bs * pvy
             by = -bs * pvx + bc * pvy
-            _, vx, vy = solve(q, nrm, count, n_hard, vmax, bx, by)
+            ok, vx, vy = solve(q, nrm, count, n_hard, vmax, bx, by)
+        feasible[b] = ok
         sp = math.sqrt(vx * vx + vy * vy)
         if not (sp <= vmax):  # rounding, or NaN from degenerate input
             if math.isfinite(sp) and sp > 0.0:

@@ -121,7 +121,7 @@ def _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid,
                 if c == me or not circ_valid[e, c]:
                     continue
                 s = circle_toi(px - circ_p0[e, c, 0], py - circ_p0[e, c, 1],
-                               dx, dy,
+                               dx - circ_disp[e, c, 0], dy - circ_disp[e, c, 1],
                                ra + circ_r[e, c])
                 if s < best:
                     best = s

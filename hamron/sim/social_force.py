@@ -45,13 +45,21 @@ contact (a wall at equilibrium distance, stiffness ~ U0/R^2 exp(-d/R) ~ 10 s^-2)
 k dt^2 ~ 0.6, well inside the stable range, and the speed cap bounds every step, so no
 sub-stepping is done. The golden-case tests run at dt = 0.25.
 
+Behaviour with the defaults at dt = 0.25 (measured in the tests): a human walking into a wall
+stops with its centre 0.55-0.64 m from it; one aimed (0.05 m off-centre) through a 0.5 m circle
+passes 0.54 m from its surface; two humans walking head-on, 0.05 m apart laterally, come within
+0.306 m centre to centre (bodies of radius 0.3 m overlap: V0 = 2.1 is soft; V0 = 5 gives 0.56 m,
+CrowdNav's SocialForce-policy V0 = 10 gives 0.77 m) and both reach their goals. Exactly on one
+line nothing breaks the symmetry and they stop face to face 0.30 m apart: spawners should
+jitter positions (CrowdNav does). A human on its goal hovers within ~0.13 m of it.
+
 Usage (the caller integrates positions)::
 
     params = social_force_params(cfg.human.social_force, cfg.dt)
     social_force_velocity(pos, vel, goal, pref_speed, active, obstacles, segments,
                           params, cfg.dt, out_vel)
     pos += out_vel * cfg.dt          # out_vel is 0 for inactive humans
-    vel, out_vel = out_vel, vel      # swap buffers
+    vel, out_vel = out_vel, vel      # swap buffers (or pass out_vel=vel: in place is safe)
 
 Padding: a circle with radius <= 0 and a segment of zero length are ignored, so environments
 with fewer obstacles or walls pad their rows with zeros. Inactive humans neither move (their
@@ -59,6 +67,13 @@ out_vel is 0) nor repel.
 
 ``env_social_force`` is the per-environment kernel (``@njit``, serial) for a fused simulator
 step kernel that runs its own ``prange`` over environments.
+
+Implementation. Per environment the active humans and the circles are packed into padded
+structure-of-arrays rows, and the inner loops run branch-free so that LLVM vectorises them
+(AVX2, 4 doubles); exp is ``exp_neg``, a vectorisable polynomial (relative error < 1e-13). The
+sums over others run in a fixed order, so the serial path, the parallel path, a cached and a
+fresh compilation all give the same bits. Cost (15 humans, 15 circles, 4 walls): about 2.5 us of
+one core per environment on an idle machine.
 """
 
 from __future__ import annotations
@@ -353,9 +368,11 @@ def social_force_velocity(
 ) -> None:
     """One social-force velocity update for every human of every environment (see module doc).
 
-    Writes ``out_vel`` (which must not alias ``vel``); the caller then moves positions,
-    ``pos += out_vel * dt``. Arrays must be C-contiguous float64 (``active`` bool); O or W may be
-    0. Environments run in parallel (numba ``prange``) from ``_PARALLEL_MIN_E`` environments up.
+    Writes ``out_vel``, which may be ``vel`` itself (each environment's velocities are read
+    before any is written); the caller then moves positions, ``pos += out_vel * dt``. Arrays are
+    float64 (``active`` bool), C-contiguous (another layout or dtype compiles another
+    specialisation); O or W may be 0. Environments run in parallel (numba ``prange``) from
+    ``_PARALLEL_MIN_E`` environments up, serially below (no thread start-up for E = 1).
     """
     if pos.shape[0] >= _PARALLEL_MIN_E:
         _velocity_parallel(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)

@@ -319,8 +319,8 @@ def test_lp_infeasible_opposite_halfplanes_splits_the_violation():
 
 
 def test_orca_without_neighbours_returns_preferred_velocity():
-    goals = np.array([[5.0, 0.0], [-1.0, 2.0], [0.1, 0.1]])
-    obs = make_obs(goals, vel=[[1.0, 0.0], [0.0, 0.0], [0.3, 0.3]])
+    goals = np.array([[5.0, 0.0], [1.0, 2.0], [0.1, 0.1], [0.5, -3.0]])
+    obs = make_obs(goals, vel=[[1.0, 0.0], [0.0, 0.0], [0.3, 0.3], [0.5, 0.0]])
     a = OrcaPolicy(SIM).act(obs)
     np.testing.assert_allclose(a, StraightToGoal(SIM).act(obs), atol=1e-6)
 
@@ -419,6 +419,20 @@ def test_social_force_relaxes_towards_goal():
 
 
 # --------------------------------------------------------------------------------- every baseline
+
+
+@pytest.mark.parametrize("cls", [OrcaPolicy, SocialForcePolicy])
+def test_turns_to_look_before_driving_into_the_lidar_blind_spot(cls):
+    """A goal behind the robot (outside the 230 deg LiDAR): one slow step that way, so the
+    yaw (which follows the velocity) turns; once it faces the goal, full speed."""
+    pol = cls(SIM)
+    margin, slow = pol.params.blind_margin_deg, pol.params.blind_speed
+    a = pol.act(make_obs([[-5.0, 0.5], [-1.0, -4.0]], vel=[[0.0, 0.0], [0.0, 0.0]]))
+    assert np.all(np.hypot(a[:, 0], a[:, 1]) <= slow + 1e-6)
+    assert np.all(np.abs(np.degrees(np.arctan2(a[:, 1], a[:, 0]))) > SIM.lidar.fov_deg / 2 - margin)
+    assert a[0, 0] < 0 and a[1, 1] < 0  # towards the goal
+    ahead = pol.act(make_obs([[5.0, 0.5]], vel=[[1.0, 0.0]]))
+    assert np.hypot(*ahead[0]) > 0.9
 
 
 def test_registry():

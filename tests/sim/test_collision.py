@@ -153,6 +153,9 @@ def check_against_reference(*scene):
 # ----------------------------------------------------------------------------- random scenes
 
 
+mostly_true = st.sampled_from([True, True, True, False])
+
+
 @st.composite
 def scenes(draw):
     E = draw(st.integers(1, 2))
@@ -162,44 +165,56 @@ def scenes(draw):
 
     def arr(shape, elements):
         size = int(np.prod(shape))
-        return np.array(draw(st.lists(elements, min_size=size, max_size=size)),
-                        dtype=np.float64).reshape(shape)
+        return np.array(draw(st.lists(elements, min_size=size, max_size=size))).reshape(shape)
+
+    def vectors(shape, speed):  # [*shape, 2] displacements, length drawn from `speed`
+        length = arr(shape, speed)
+        ang = arr(shape, st.floats(-math.pi, math.pi))
+        return np.stack([length * np.cos(ang), length * np.sin(ang)], -1)
 
     p0 = arr((E, A, 2), st.floats(-5.0, 5.0))
-    scale = draw(st.sampled_from([0.0, 0.25, 1.0, 6.0]))
-    disp = arr((E, A, 2), st.floats(-1.0, 1.0)) * scale
-    radius = arr((E, A), st.floats(0.01, 1.0))
-    valid = arr((E, A), st.booleans()).astype(bool)
+    disp = vectors((E, A), st.sampled_from([0.25, 1.0, 6.0, 0.0]) | st.floats(0.0, 6.0))
+    radius = arr((E, A), st.floats(0.01, 0.6))
+    valid = arr((E, A), mostly_true).astype(bool)
     circ_p0 = arr((E, C, 2), st.floats(-6.0, 6.0))
-    circ_disp = arr((E, C, 2), st.floats(-1.0, 1.0)) * draw(st.sampled_from([0.0, 0.3, 2.0]))
-    circ_r = arr((E, C), st.floats(0.0, 1.0))
-    circ_valid = arr((E, C), st.booleans()).astype(bool)
+    circ_disp = vectors((E, C), st.sampled_from([0.0, 0.3]) | st.floats(0.0, 2.0))
+    circ_r = arr((E, C), st.floats(0.0, 0.8))
+    circ_valid = arr((E, C), mostly_true).astype(bool)
     segments = arr((E, W, 4), st.floats(-6.0, 6.0))
-    # put some bodies on a mover's path: at path fraction u, offset sideways by k * (sum of radii)
+    # put bodies on a mover's path: at path fraction u, offset sideways by k * (sum of radii)
+    k_side = st.sampled_from([0.0, 0.5, 0.99, 1.0, 1.01, 2.0]) | st.floats(0.0, 2.0)
     for e in range(E):
         for c in range(C):
-            if draw(st.booleans()):
+            if draw(mostly_true):
                 a = draw(st.integers(0, A - 1))
-                u = draw(st.floats(-0.2, 1.2))
-                k = draw(st.sampled_from([0.0, 0.5, 0.99, 1.0, 1.01, 2.0]))
+                u = draw(st.floats(0.0, 1.2))
+                k = draw(k_side)
                 d = disp[e, a] - circ_disp[e, c]
                 nrm = np.array([-d[1], d[0]]) / (np.hypot(*d) or 1.0)
                 circ_p0[e, c] = p0[e, a] + u * d + k * (radius[e, a] + circ_r[e, c]) * nrm
         for w in range(W):
-            if draw(st.booleans()):  # a wall across (or along) a mover's path
-                a = draw(st.integers(0, A - 1))
-                u = draw(st.floats(-0.2, 1.2))
-                half = draw(st.floats(0.0, 3.0))
-                ang = draw(st.floats(-math.pi, math.pi))
-                m = p0[e, a] + u * disp[e, a]
-                t = half * np.array([math.cos(ang), math.sin(ang)])
-                segments[e, w] = (*(m - t), *(m + t))
+            mode = draw(st.sampled_from(["across", "end", "free"]))
+            if mode == "free":
+                continue
+            a = draw(st.integers(0, A - 1))
+            u = draw(st.floats(0.0, 1.2))
+            length = draw(st.floats(0.0, 4.0))
+            ang = draw(st.floats(-math.pi, math.pi))
+            t = length * np.array([math.cos(ang), math.sin(ang)])
+            m = p0[e, a] + u * disp[e, a]
+            if mode == "across":  # a wall through a point of the path, at any angle
+                segments[e, w] = (*(m - t / 2), *(m + t / 2))
+            else:  # a wall whose end (first or second) lies near the path
+                d = disp[e, a]
+                nrm = np.array([-d[1], d[0]]) / (np.hypot(*d) or 1.0)
+                end = m + draw(k_side) * radius[e, a] * nrm
+                segments[e, w] = (*end, *(end + t)) if draw(st.booleans()) else (*(end + t), *end)
     # the movers' own bodies go last, as the simulator concatenates them
     circ_p0 = np.concatenate([circ_p0, p0], 1)
     circ_disp = np.concatenate([circ_disp, disp], 1)
     circ_r = np.concatenate([circ_r, radius], 1)
     circ_valid = np.concatenate([circ_valid, valid], 1)
-    own = draw(st.lists(st.booleans(), min_size=A, max_size=A))
+    own = draw(st.lists(mostly_true, min_size=A, max_size=A))
     self_circle = np.array([C + a if own[a] else -1 for a in range(A)], dtype=np.int64)
     return p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle, segments
 
@@ -280,8 +295,13 @@ def test_no_tunnelling_through_thin_wall_or_tiny_obstacle():
     assert hit == 0 and toi == pytest.approx((2.5 - gap) / 5.0, abs=1e-12)
     assert one((0.0, 0.0), (5.0, 0.0), circles=[(2.5, 0.33, 0.025)]) == (math.inf, -1)
     # a wall end hit by the body's side, not its centre line
-    toi, hit = one((0.0, 0.0), (5.0, 0.0), segments=[(2.0, 0.2, 2.0, 3.0)])
-    assert hit == 0 and toi == pytest.approx((2.0 - math.sqrt(0.09 - 0.04)) / 5.0, abs=1e-12)
+    for wall in [(2.0, 0.2, 2.0, 3.0), (2.0, 3.0, 2.0, 0.2)]:  # either end
+        toi, hit = one((0.0, 0.0), (5.0, 0.0), segments=[wall])
+        assert hit == 0 and toi == pytest.approx((2.0 - math.sqrt(0.09 - 0.04)) / 5.0, abs=1e-12)
+    # the segment's end straight ahead, the wall pointing away along the path
+    for wall in [(3.0, 0.0, 6.0, 0.0), (6.0, 0.0, 3.0, 0.0)]:
+        toi, hit = one((0.0, 0.0), (5.0, 0.0), segments=[wall])
+        assert hit == 0 and toi == pytest.approx(2.7 / 5.0, abs=1e-12)
 
 
 def test_two_circles_head_on():
@@ -291,6 +311,19 @@ def test_two_circles_head_on():
     # a moving human catching up with a slower robot from behind
     toi, hit = one((0.0, 0.0), (0.2, 0.0), circles=[(-1.0, 0.0, 0.3, 0.8, 0.0)])
     assert hit == 0 and toi == pytest.approx(0.4 / 0.6, abs=1e-12)
+
+
+def test_contact_late_in_the_step_and_at_its_end():
+    # radii 0.25 + 0.25, gap 1.5: a 1.6 m step touches at s = 1.5 / 1.6
+    toi, hit = one((0.0, 0.0), (1.6, 0.0), radius=0.25, circles=[(2.0, 0.0, 0.25)])
+    assert hit == 0 and toi == pytest.approx(1.5 / 1.6, abs=1e-12)
+    # exactly at the end of the step (s = 1) counts; a hair short of it does not
+    assert one((0.0, 0.0), (1.5, 0.0), radius=0.25, circles=[(2.0, 0.0, 0.25)]) == (1.0, 0)
+    assert one((0.0, 0.0), (1.5 - 1e-9, 0.0), radius=0.25,
+               circles=[(2.0, 0.0, 0.25)]) == (math.inf, -1)
+    assert one((0.0, 0.0), (1.75, 0.0), radius=0.25, segments=[(2.0, -1, 2.0, 1)]) == (1.0, 0)
+    toi, hit = one((0.0, 0.0), (1.8, 0.0), radius=0.25, segments=[(2.0, -1, 2.0, 1)])
+    assert hit == 0 and toi == pytest.approx(1.75 / 1.8, abs=1e-12)
 
 
 def test_parallel_movers_never_touch():

@@ -128,6 +128,7 @@ def check_against_reference(*scene):
 # ----------------------------------------------------------------------------- random scenes
 
 coord = st.floats(-7.0, 7.0, allow_nan=False)
+mostly_true = st.sampled_from([True, True, True, False])
 
 
 @st.composite
@@ -162,12 +163,12 @@ def scenes(draw):
                 dist = rad * draw(st.sampled_from([0.0, 0.5, 1.0, 1.0 + 1e-9, 1.01, 2.0]))
                 circles[e, i] = (origin[e, r_i, 0] + dist * math.cos(ang),
                                  origin[e, r_i, 1] + dist * math.sin(ang), rad)
-    valid = arr((E, C), st.booleans()) if C else np.zeros((E, 0), bool)
+    valid = arr((E, C), mostly_true) if C else np.zeros((E, 0), bool)
     # the robots' own bodies go last, as the simulator concatenates them
     bodies = np.concatenate([origin, np.full((E, R, 1), 0.3)], -1)
     circles = np.concatenate([circles, bodies], 1)
     valid = np.concatenate([valid, np.ones((E, R), bool)], 1)
-    own = draw(st.lists(st.booleans(), min_size=R, max_size=R))
+    own = draw(st.lists(mostly_true, min_size=R, max_size=R))
     self_circle = np.array([C + r if own[r] else -1 for r in range(R)], dtype=np.int64)
     segments = arr((E, W, 4), coord)
     if draw(st.booleans()):  # the arena border

@@ -223,9 +223,10 @@ def test_exp_neg_accuracy():
 
 
 def force_on_probe(r_ab, obstacles=(), segments=(), other_vel=(0.0, 0.0), other_goal_dir=(1.0, 0.0)):
-    """The kernel's total force on a probe human at r_ab from a second human at the origin
-    (or from obstacles alone when r_ab is given with other_vel None): the probe stands on its
-    goal with zero velocity, so out_vel = dt * F with no goal term and no field of view."""
+    """The kernel's total force F on a probe human at r_ab, from a second human at the origin
+    (none when other_vel is None) and the given obstacles and walls. The probe stands on its goal
+    with zero velocity and a huge speed cap, so its new velocity is dt * F with no goal term, no
+    field-of-view weight and no capping."""
     pos = [r_ab]
     goal = [r_ab]
     vel = [(0.0, 0.0)]
@@ -235,6 +236,13 @@ def force_on_probe(r_ab, obstacles=(), segments=(), other_vel=(0.0, 0.0), other_
         vel.append(other_vel)
     scene = make_scene(pos, goal, pref=[1e6] * len(pos), vel=vel, obstacles=obstacles, segments=segments)
     return call(scene)[0, 0] / DT
+
+
+def assert_close_vector(got, expected, rtol=1e-6, atol=1e-9):
+    """Vector relative error: |got - expected| <= rtol |expected| + atol (a finite difference
+    of a large potential has an absolute rounding error, so per-component rtol is too strict)."""
+    err = np.linalg.norm(np.asarray(got) - expected)
+    assert err <= rtol * np.linalg.norm(expected) + atol, (got, expected, err)
 
 
 def central_diff(fun, x, h=1e-6):
@@ -263,7 +271,7 @@ def test_pair_gradient_matches_finite_differences(dist, bearing, speed_b, headin
 
     expected = -central_diff(potential, r_ab)
     got = force_on_probe(tuple(r_ab), other_vel=v_b, other_goal_dir=e_b)
-    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-9)
+    assert_close_vector(got, expected)
 
 
 @settings(max_examples=100, deadline=None)
@@ -277,7 +285,7 @@ def test_circle_gradient_matches_finite_differences(x, y, rc):
 
     expected = -central_diff(potential, (x, y))
     got = force_on_probe((x, y), obstacles=[(0.0, 0.0, rc)], other_vel=None)
-    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-9)
+    assert_close_vector(got, expected)
 
 
 @settings(max_examples=100, deadline=None)
@@ -298,7 +306,7 @@ def test_wall_gradient_matches_finite_differences(x, y):
 
     expected = -central_diff(potential, (x, y))
     got = force_on_probe((x, y), segments=[seg], other_vel=None)
-    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-9)
+    assert_close_vector(got, expected)
 
 
 # --------------------------------------------------------------------------------------------
@@ -391,9 +399,30 @@ def test_crowd_is_stable_at_dt_025():
     pos = 4.5 * np.stack([np.cos(ang), np.sin(ang)], -1) + rng.uniform(-0.3, 0.3, (H, 2))
     goal = -pos
     obstacles = np.concatenate([rng.uniform(-3, 3, (15, 2)), rng.uniform(0.2, 0.5, (15, 1))], -1)
-    walls = [(-half, -half, half, -half), (half, -half, half, half), (half, half, -half, half), (-half, half, -half, -half)]
+    walls = [
+        (-half, -half, half, -half),
+        (half, -half, half, half),
+        (half, half, -half, half),
+        (-half, half, -half, -half),
+    ]
     pref = rng.uniform(0.5, 1.0, H)
     traj, vels = simulate(make_scene(pos, goal, pref=pref, obstacles=obstacles, segments=walls), 200)
     assert np.all(np.isfinite(traj))
     assert np.all(np.linalg.norm(vels, axis=-1) <= CFG.max_speed_factor * pref + 1e-12)
     assert np.abs(traj).max() < half - RADIUS  # nobody reaches the arena walls
+
+
+def test_in_place_update_matches_separate_output():
+    rng = np.random.default_rng(7)
+    E, H = 5, 12
+    pos = rng.uniform(-2, 2, (E, H, 2))
+    vel = rng.uniform(-1, 1, (E, H, 2))
+    goal = rng.uniform(-2, 2, (E, H, 2))
+    pref = np.ones((E, H))
+    active = rng.random((E, H)) < 0.8
+    obstacles = np.zeros((E, 2, 3)) + (0.0, 0.0, 0.4)
+    segments = np.zeros((E, 1, 4)) + (-3.0, 2.5, 3.0, 2.5)
+    out = np.zeros_like(vel)
+    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, out)
+    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, vel)
+    np.testing.assert_array_equal(vel, out)

@@ -1,0 +1,99 @@
+"""``hamron train``: headless IPPO training into a run folder, resumable, recorded with Rerun."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import uuid
+from pathlib import Path
+from typing import get_args
+
+from hamron.policy.checkpoint import TRAINING_FILE
+from hamron.sim.scenario import NAME_PATTERN
+from hamron.train.config import TrainConfig
+
+_SUFFIX = {"": 1, "k": 10**3, "K": 10**3, "m": 10**6, "M": 10**6, "g": 10**9, "G": 10**9}
+
+
+def parse_steps(text: str) -> int:
+    """'10M' -> 10_000_000, '250k' -> 250_000, '5000' -> 5000."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([kKmMgG]?)\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"steps {text!r}: use a number with an optional k/M/G suffix")
+    return int(float(m.group(1)) * _SUFFIX[m.group(2)])
+
+
+def check_run_dir(path: str) -> Path:
+    """A run folder path whose parts are plain names (no '..'), so it stays where the user points."""
+    p = Path(path)
+    if any(part == ".." for part in p.parts) or not NAME_PATTERN.match(p.name):
+        raise argparse.ArgumentTypeError(f"run {path!r}: the run name must be 1-64 letters, digits, '_' or '-', with no '..'")
+    return p
+
+
+def add_train_parser(sub) -> None:
+    p = sub.add_parser("train", help="train HAMRON with IPPO (headless, resumable, Rerun recording)")
+    p.add_argument("--run", type=check_run_dir, required=True, help="run folder, e.g. runs/NAME")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run from its last checkpoint")
+    p.add_argument("--steps", type=parse_steps, default=None, help="training budget in robot-steps (e.g. 10M)")
+    p.add_argument("--rerun-connect", default=None, help="also stream to a running Rerun viewer at this gRPC URL")
+    p.add_argument("--rerun-serve", action="store_true", help="serve a Rerun web viewer on 127.0.0.1 and stream to it")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    for name, field in TrainConfig.model_fields.items():
+        if name == "total_steps":
+            continue
+        flag = "--" + name.replace("_", "-")
+        default = field.default
+        help_text = f"{field.description} (default: {default})"
+        if field.annotation is bool:
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=help_text)
+        else:
+            typ = next((t for t in (int, float, str) if t in (field.annotation, *get_args(field.annotation))), str)
+            p.add_argument(flag, type=typ, default=None, help=help_text)
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args) -> int:
+    from hamron.train.ppo import Trainer
+    from hamron.train.recorder import TrainRecorder
+
+    run: Path = args.run
+    ckpt = run / TRAINING_FILE
+    overrides = {k: getattr(args, k) for k in TrainConfig.model_fields if getattr(args, k, None) is not None}
+    rec_kwargs = dict(connect=args.rerun_connect, serve_web=args.rerun_serve)
+    if args.resume:
+        if not ckpt.is_file():
+            print(f"hamron train: error: {run} has no {TRAINING_FILE} to resume from", file=sys.stderr)
+            return 2
+        rec_id = (run / "recording_id").read_text().strip()
+        recorder = TrainRecorder(run / "train.rrd", rec_id, resume=True, **rec_kwargs)
+        trainer = Trainer.from_checkpoint(run, total_steps=args.steps, recorder=recorder)
+        print(f"resuming {run} at step {trainer.global_step:,} (update {trainer.update})")
+    else:
+        if ckpt.exists():
+            print(f"hamron train: error: {run} already holds a run; pass --resume or choose another --run", file=sys.stderr)
+            return 2
+        if args.steps is not None:
+            overrides["total_steps"] = args.steps
+        cfg = TrainConfig.model_validate(overrides)
+        run.mkdir(parents=True, exist_ok=True)
+        rec_id = f"hamron-train-{uuid.uuid4().hex[:12]}"
+        (run / "recording_id").write_text(rec_id + "\n")
+        (run / "train_config.json").write_text(cfg.model_dump_json(indent=2) + "\n")
+        recorder = TrainRecorder(run / "train.rrd", rec_id, resume=False, **rec_kwargs)
+        trainer = Trainer(cfg, run, recorder=recorder)
+        print(
+            f"training {trainer.scenario.name} with {trainer.R} robots x {trainer.E} envs for {cfg.total_steps:,} robot-steps;"
+            f" network {trainer.net.num_parameters():,} parameters; run folder {run}"
+        )
+    try:
+        last = trainer.train(progress=not args.no_progress)
+    finally:
+        recorder.close()
+    state = "stopped" if trainer.stop_requested else "finished"
+    print(
+        f"{state} at step {trainer.global_step:,}: success {last.get('charts/success_rate', float('nan')):.3f},"
+        f" SPS {last.get('charts/SPS', float('nan')):.0f}; checkpoint {ckpt}"
+    )
+    return 0

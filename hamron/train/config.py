@@ -1,0 +1,44 @@
+"""Training configuration: one typed model whose field descriptions are ``hamron train --help``."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class TrainConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    scenario: str = Field("paper_default", description="Scenario name (scenarios/NAME.json) or JSON file.")
+    robots: int | None = Field(3, ge=1, description="Robots per environment (None: the scenario's).")
+    total_steps: int = Field(10_000_000, ge=1, description="Training budget in robot-steps (agent transitions).")
+    seed: int = Field(0, description="Seed of the environments, the network initialisation and sampling.")
+    device: str = Field("cpu", description="Torch device: 'cpu', 'cuda' or 'auto' (a GPU when present).")
+    threads: int = Field(1, ge=1, description="Torch CPU threads (1 avoids slow small ops on a busy machine).")
+
+    num_envs: int = Field(32, ge=1, description="Parallel environments E; agents per rollout step = E x robots.")
+    rollout_steps: int = Field(64, ge=2, description="Steps T collected per environment between updates.")
+    chunk_len: int = Field(16, ge=1, description="Length of the GRU sequences the update trains on (divides T).")
+    num_minibatches: int = Field(4, ge=1, description="Minibatches per epoch.")
+    update_epochs: int = Field(3, ge=1, description="Passes over each rollout.")
+
+    learning_rate: float = Field(5e-4, gt=0, description="Adam learning rate.")
+    anneal_lr: bool = Field(True, description="Anneal the learning rate linearly to 0 over the budget.")
+    gamma: float = Field(0.99, gt=0, le=1, description="Discount factor.")
+    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
+    clip_coef: float = Field(0.2, gt=0, description="PPO surrogate clipping.")
+    clip_vloss: bool = Field(True, description="Clip the value loss around the rollout's values.")
+    vf_coef: float = Field(0.5, ge=0, description="Value loss coefficient.")
+    ent_coef: float = Field(0.0, ge=0, description="Entropy bonus coefficient.")
+    max_grad_norm: float = Field(0.5, gt=0, description="Gradient-norm clipping.")
+    target_kl: float | None = Field(None, description="Stop an update's epochs early past this approx-KL (None: never).")
+    norm_adv: bool = Field(True, description="Normalise advantages per minibatch.")
+    reward_scale: float = Field(1.0, gt=0, description="Rewards are multiplied by this before learning.")
+    precision: Literal["float32", "bfloat16"] = Field(
+        "bfloat16", description="Autocast dtype of the update's forward pass on the CPU (bfloat16 is ~2x faster with AMX)."
+    )
+
+    checkpoint_every: int = Field(10, ge=1, description="Save a checkpoint every N updates (a kill -9 loses at most this).")
+    eval_every: int = Field(25, ge=1, description="Draw one evaluation episode in the recording every N updates.")
+    log_every: int = Field(1, ge=1, description="Log scalars every N updates.")

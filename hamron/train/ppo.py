@@ -1,0 +1,432 @@
+"""Independent PPO with one shared recurrent policy (IPPO, parameter sharing).
+
+Every robot of every environment is one sample of the batch: the flat agent axis is
+B = E x R. Each robot's critic sees only its own observation; rewards are its own. The rollout
+buffers are allocated once as ``[T, B, ...]``; the GRU state is carried across steps and zeroed
+where an agent was reset; for the update the rollout is cut into chunks of ``chunk_len`` steps,
+each starting from the hidden state the rollout had there.
+
+Truncated robot-episodes (still running at max_steps) bootstrap from the value of their final
+observation, added to the last reward (gamma * V(final)); terminated ones (success, collision)
+do not bootstrap.
+
+The Gumbel noise of the interaction filter drawn during the rollout is stored and reused by the
+update, so every action is re-evaluated under the very sparse graph that produced it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, read_checkpoint, save_checkpoint
+from hamron.policy.hamron_net import HamronNet, HamronNetConfig, HamronPolicy, sample_gumbel
+from hamron.sim.env import VectorEnv
+from hamron.sim.metrics import EpisodeLog
+from hamron.sim.observation import STATE_DIM, Observation, S
+from hamron.sim.scenario import Scenario, load_scenario
+from hamron.sim.simulator import REWARD_TERMS
+from hamron.sim.state import State
+from hamron.train.config import TrainConfig
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, next_value: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimation over ``[T, B]``.
+
+    ``dones[t]``: the agent's episode ended at step t (its next observation starts a new one).
+    Returns (advantages, returns) ``[T, B]``.
+    """
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(next_value)
+    for t in reversed(range(T)):
+        nxt = next_value if t == T - 1 else values[t + 1]
+        nonterminal = 1.0 - dones[t]
+        delta = rewards[t] + gamma * nxt * nonterminal - values[t]
+        last = delta + gamma * lam * nonterminal * last
+        adv[t] = last
+    return adv, adv + values
+
+
+def clip_to_speed(action: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    """Clip (vx, vy) to norm <= the robot's preferred speed (state column pref_speed)."""
+    vmax = state[..., S["pref_speed"]]
+    norm = action.norm(dim=-1).clamp_min(1e-12)
+    return action * torch.clamp(vmax / norm, max=1.0).unsqueeze(-1)
+
+
+@dataclass
+class Rollout:
+    """Buffers of one rollout, ``[T, B, ...]`` on the training device."""
+
+    lidar: torch.Tensor
+    state: torch.Tensor
+    nodes: torch.Tensor
+    mask: torch.Tensor
+    valid: torch.Tensor  # the agent was in the world (loss weight)
+    starts: torch.Tensor  # the agent was reset just before step t
+    noise: torch.Tensor  # Gumbel noise of the interaction filter
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    values: torch.Tensor
+    rewards: torch.Tensor
+    dones: torch.Tensor
+
+    @classmethod
+    def allocate(cls, T: int, B: int, n_rays: int, N: int, F: int, state_dim: int, device) -> Rollout:
+        z = lambda *s, dt=torch.float32: torch.zeros(*s, dtype=dt, device=device)  # noqa: E731
+        return cls(
+            lidar=z(T, B, n_rays), state=z(T, B, state_dim), nodes=z(T, B, N, F), mask=z(T, B, N, dt=torch.bool),
+            valid=z(T, B), starts=z(T, B, dt=torch.bool), noise=z(T, B, N, 2), actions=z(T, B, 2),
+            logprobs=z(T, B), values=z(T, B), rewards=z(T, B), dones=z(T, B),
+        )  # fmt: skip
+
+
+def obs_tensors(obs: Observation, device) -> tuple[torch.Tensor, ...]:
+    f = obs.flat()
+    return (
+        torch.as_tensor(f.lidar, device=device),
+        torch.as_tensor(f.state, device=device),
+        torch.as_tensor(f.nodes, device=device),
+        torch.as_tensor(f.mask, device=device),
+        torch.as_tensor(f.active, device=device),
+    )
+
+
+class Trainer:
+    """Owns the environments, the network, the optimiser and the run folder."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, scenario: Scenario | None = None, net_config: HamronNetConfig | None = None, recorder=None):
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        torch.set_num_threads(cfg.threads)
+        # The simulator's kernels share the cores with torch: oversubscribed OpenMP threads
+        # spin against each other (DESIGN.md), so numba gets the same thread budget.
+        numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
+        self.device = resolve_device(cfg.device)
+        if scenario is None:
+            scenario = load_scenario(cfg.scenario)
+            if cfg.robots is not None:
+                scenario = scenario.with_robots(cfg.robots)
+        self.scenario = scenario
+        self.env = VectorEnv(scenario, num_envs=cfg.num_envs, seed=cfg.seed, end_mode="respawn")
+        self.E, self.R = cfg.num_envs, self.env.num_robots
+        self.B = self.E * self.R
+        if cfg.rollout_steps % cfg.chunk_len:
+            raise ValueError("chunk_len must divide rollout_steps")
+        torch.manual_seed(cfg.seed)
+        self.net_config = net_config or HamronNetConfig.from_sim(scenario.sim)
+        self.net = HamronNet(self.net_config).to(self.device)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=1e-5)
+        self.sample_gen = torch.Generator().manual_seed(cfg.seed + 1)  # actions and Gumbel noise
+        self.shuffle_rng = np.random.default_rng(cfg.seed + 2)
+        self.batch_steps = cfg.rollout_steps * self.B
+        self.num_updates = max(1, math.ceil(cfg.total_steps / self.batch_steps))
+        self.global_step = 0
+        self.update = 0
+        self.recorder = recorder
+        self.stop_requested = False
+        sim = self.env.sim
+        self.buf = Rollout.allocate(cfg.rollout_steps, self.B, len(sim.ray_angles), sim.N, sim.node_dim, STATE_DIM, self.device)
+        # Carried across rollouts (and saved in checkpoints):
+        self.obs = self.env.reset()
+        self.hidden = self.net.initial_state(self.B, self.device)
+        self.next_start = torch.ones(self.B, dtype=torch.bool, device=self.device)
+        self.ep_return = np.zeros(self.B)
+        self.wall_time = 0.0
+
+    # ----------------------------------------------------------------------- rollout
+    @torch.no_grad()
+    def collect(self) -> dict[str, float]:
+        cfg, buf, dev = self.cfg, self.buf, self.device
+        log = EpisodeLog(dt=self.scenario.sim.dt)
+        returns: list[float] = []
+        term_sums = {k: 0.0 for k in REWARD_TERMS}
+        chunk_h = []
+        for t in range(cfg.rollout_steps):
+            if t % cfg.chunk_len == 0:
+                chunk_h.append(self.hidden.clone())
+            lidar, state, nodes, mask, active = obs_tensors(self.obs, dev)
+            buf.lidar[t], buf.state[t], buf.nodes[t], buf.mask[t] = lidar, state, nodes, mask
+            buf.valid[t] = active.float()
+            buf.starts[t] = self.next_start
+            noise = sample_gumbel((self.B, mask.shape[1], 2), self.sample_gen).to(dev)
+            buf.noise[t] = noise
+            out = self.net(lidar, state, nodes, mask, self.hidden, deterministic_mask=False, gumbel_noise=noise)
+            std = out.log_std.exp()
+            action = out.mean + std * torch.randn(out.mean.shape, generator=self.sample_gen).to(dev)
+            logp = out.dist().log_prob(action).sum(-1)
+            buf.actions[t], buf.logprobs[t], buf.values[t] = action, logp, out.value
+            executed = clip_to_speed(action, state).cpu().numpy().astype(np.float64)
+            self.obs, reward, terminated, truncated, info = self.env.step(executed.reshape(self.E, self.R, 2))
+            r = reward.reshape(-1)
+            trunc = truncated.reshape(-1)
+            h_next = out.h_new
+            rew_t = torch.as_tensor(r * cfg.reward_scale, dtype=torch.float32, device=dev)
+            if trunc.any() and info["final_obs"] is not None:
+                rew_t += cfg.gamma * self._final_values(info, h_next, trunc)
+            buf.rewards[t] = rew_t
+            done = (terminated | truncated).reshape(-1)
+            buf.dones[t] = torch.as_tensor(done, dtype=torch.float32, device=dev)
+            reset = torch.as_tensor(info["reset_agents"].reshape(-1), device=dev)
+            self.hidden = torch.where(reset.unsqueeze(-1), 0.0, h_next)
+            self.next_start = reset
+            self.ep_return += r
+            ended = info["outcome"].reshape(-1) != 0
+            returns += self.ep_return[ended].tolist()
+            self.ep_return[ended | info["reset_agents"].reshape(-1)] = 0.0
+            log.add_info(info)
+            for k in REWARD_TERMS:
+                term_sums[k] += float(info[k].sum())
+        self.chunk_h = torch.stack(chunk_h)  # [T / L, B, H]
+        lidar, state, nodes, mask, _ = obs_tensors(self.obs, dev)
+        out = self.net(lidar, state, nodes, mask, self.hidden, deterministic_mask=True)
+        self.next_value = out.value
+        self.global_step += self.batch_steps
+        stats = {f"{k}": v / self.batch_steps for k, v in term_sums.items()}
+        if len(log):
+            m = log.summary()
+            stats.update({
+                "charts/success_rate": m["success"].mean, "charts/collision_rate": m["collision"].mean,
+                "charts/timeout_rate": m["timeout"].mean, "charts/intrusion_ratio": m["intrusion_ratio"].mean,
+                "charts/collision_human_rate": m["collision_human"].mean, "charts/collision_robot_rate": m["collision_robot"].mean,
+                "charts/collision_obstacle_rate": m["collision_obstacle"].mean, "charts/collision_wall_rate": m["collision_wall"].mean,
+                "charts/episodic_return": float(np.mean(returns)), "charts/episodes": float(len(log)),
+            })  # fmt: skip
+        return stats
+
+    def _final_values(self, info: dict, h_next: torch.Tensor, trunc: np.ndarray) -> torch.Tensor:
+        """V(final observation) for truncated agents (others 0), with their pre-reset hidden state."""
+        done_envs = np.flatnonzero(info["env_done"])
+        final = info["final_obs"]  # batch [len(done_envs), R]
+        agents = (done_envs[:, None] * self.R + np.arange(self.R)).reshape(-1)
+        lidar, state, nodes, mask, _ = obs_tensors(final, self.device)
+        out = self.net(lidar, state, nodes, mask, h_next[agents], deterministic_mask=True)
+        v = torch.zeros(self.B, device=self.device)
+        v[agents] = out.value.float()
+        return v * torch.as_tensor(trunc, dtype=torch.float32, device=self.device)
+
+    # ------------------------------------------------------------------------ update
+    def learn(self) -> dict[str, float]:
+        cfg, buf = self.cfg, self.buf
+        if cfg.anneal_lr:
+            frac = 1.0 - self.update / self.num_updates
+            for g in self.opt.param_groups:
+                g["lr"] = frac * cfg.learning_rate
+        adv, ret = gae(buf.rewards, buf.values, buf.dones, self.next_value, cfg.gamma, cfg.gae_lambda)
+        T, L, B = cfg.rollout_steps, cfg.chunk_len, self.B
+        C = T // L
+        # Sequences: chunk c of agent b -> index c * B + b; tensors [L, C*B, ...].
+        seq = lambda x: x.reshape(C, L, B, *x.shape[2:]).transpose(0, 1).reshape(L, C * B, *x.shape[2:])  # noqa: E731
+        data = {f.name: seq(getattr(buf, f.name)) for f in fields(buf)}
+        data["adv"], data["ret"] = seq(adv), seq(ret)
+        h0 = self.chunk_h.reshape(C * B, -1)
+        n_seq = C * B
+        mb = max(1, n_seq // cfg.num_minibatches)
+        autocast = (
+            torch.autocast(self.device.type, dtype=torch.bfloat16)
+            if cfg.precision == "bfloat16"
+            else contextlib.nullcontext()
+        )
+        stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")}
+        self.net.train()
+        for _epoch in range(cfg.update_epochs):
+            order = self.shuffle_rng.permutation(n_seq)
+            for start in range(0, n_seq, mb):
+                idx = torch.as_tensor(order[start : start + mb], device=self.device)
+                d = {k: v[:, idx] for k, v in data.items()}
+                with autocast:
+                    out = self.net.forward_sequence(
+                        d["lidar"], d["state"], d["nodes"], d["mask"], h0[idx], d["starts"],
+                        deterministic_mask=False, gumbel_noise=d["noise"],
+                    )  # fmt: skip
+                mean, log_std, value = out.mean.float(), out.log_std.float(), out.value.float()
+                dist = torch.distributions.Normal(mean, log_std.exp())
+                newlogp = dist.log_prob(d["actions"]).sum(-1)
+                entropy = dist.entropy().sum(-1)
+                w = d["valid"]
+                wsum = w.sum().clamp_min(1.0)
+                wmean = lambda x: (x * w).sum() / wsum  # noqa: E731
+                logratio = newlogp - d["logprobs"]
+                ratio = logratio.exp()
+                a = d["adv"]
+                if cfg.norm_adv:
+                    mu = wmean(a)
+                    sd = torch.sqrt(wmean((a - mu) ** 2)).clamp_min(1e-8)
+                    a = (a - mu) / sd
+                pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef))
+                pg_loss = wmean(pg)
+                if cfg.clip_vloss:
+                    v_clip = d["values"] + (value - d["values"]).clamp(-cfg.clip_coef, cfg.clip_coef)
+                    v_loss = 0.5 * wmean(torch.max((value - d["ret"]) ** 2, (v_clip - d["ret"]) ** 2))
+                else:
+                    v_loss = 0.5 * wmean((value - d["ret"]) ** 2)
+                ent = wmean(entropy)
+                loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
+                self.opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)
+                self.opt.step()
+                with torch.no_grad():
+                    stats["policy_loss"].append(pg_loss.item())
+                    stats["value_loss"].append(v_loss.item())
+                    stats["entropy"].append(ent.item())
+                    stats["approx_kl"].append(wmean((ratio - 1) - logratio).item())
+                    stats["clipfrac"].append(wmean(((ratio - 1).abs() > cfg.clip_coef).float()).item())
+            if cfg.target_kl is not None and np.mean(stats["approx_kl"][-cfg.num_minibatches :]) > cfg.target_kl:
+                break
+        self.update += 1
+        y, v = ret.flatten(), buf.values.flatten()
+        var_y = torch.var(y)
+        out = {f"losses/{k}": float(np.mean(x)) for k, x in stats.items()}
+        out["losses/explained_variance"] = float("nan") if var_y == 0 else float(1 - torch.var(y - v) / var_y)
+        out["charts/learning_rate"] = self.opt.param_groups[0]["lr"]
+        return out
+
+    # --------------------------------------------------------------------- run loop
+    def train(self, progress: bool = True, stop_after: int | None = None) -> dict[str, float]:
+        """Run until the budget is spent or a stop is requested (a signal, or ``stop_after``
+        updates in this call); checkpoints on the way and when stopping."""
+        cfg = self.cfg
+        stop_at = None if stop_after is None else self.update + stop_after
+        previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def request_stop(signum, frame):
+            self.stop_requested = True
+
+        for s in previous:
+            signal.signal(s, request_stop)
+        bar = tqdm(total=self.num_updates * self.batch_steps, initial=self.global_step, unit="step", disable=not progress, dynamic_ncols=True)
+        last: dict[str, float] = {}
+        try:
+            while self.update < self.num_updates and not self.stop_requested:
+                t0 = time.perf_counter()
+                stats = self.collect()
+                stats.update(self.learn())
+                dt = time.perf_counter() - t0
+                self.wall_time += dt
+                stats["charts/SPS"] = self.batch_steps / dt
+                last = {**last, **stats}
+                if self.recorder is not None:
+                    if self.update % cfg.log_every == 0:
+                        self.recorder.log_scalars(self.global_step, stats)
+                    if self.update % cfg.eval_every == 0:
+                        self.record_evaluation()
+                if stop_at is not None and self.update >= stop_at:
+                    self.stop_requested = True
+                bar.update(self.batch_steps)
+                bar.set_postfix(
+                    sps=f"{stats['charts/SPS']:.0f}",
+                    success=f"{last.get('charts/success_rate', float('nan')):.2f}",
+                    collision=f"{last.get('charts/collision_rate', float('nan')):.2f}",
+                )
+                if self.update % cfg.checkpoint_every == 0 or self.update == self.num_updates or self.stop_requested:
+                    self.save()
+        finally:
+            bar.close()
+            for s, h in previous.items():
+                signal.signal(s, h)
+            if self.recorder is not None:
+                self.recorder.flush()
+        if self.update >= self.num_updates:
+            self.export_policy(self.run_dir / POLICY_FILE)
+        return last
+
+    def record_evaluation(self, seed: int = 12345) -> None:
+        """One deterministic evaluation episode, drawn into the recording."""
+        from hamron.train.recorder import WorldFrame
+
+        env = VectorEnv(self.scenario, num_envs=1, seed=seed, end_mode="remove")
+        obs = env.reset()
+        policy = HamronPolicy(self.scenario.sim, self.net, deterministic=True, device=self.device)
+        self.net.train()  # HamronPolicy switched it to eval(); the masks are chosen explicitly anyway
+        for k in range(self.scenario.sim.max_steps):
+            state_before = env.state
+            action = policy.act(obs.flat())
+            frame = WorldFrame.from_state(env.sim, state_before, 0, obs.lidar[0], policy.last_attention, policy.last_keep)
+            self.recorder.log_world(k * self.scenario.sim.dt, frame, self.global_step)
+            obs, _, _, _, info = env.step(action.reshape(1, self.R, 2))
+            if info["env_done"][0]:
+                break
+
+    # ------------------------------------------------------------------ checkpoints
+    def payload(self, full: bool) -> dict[str, Any]:
+        p: dict[str, Any] = {
+            "net_config": self.net_config.model_dump(),
+            "scenario": self.scenario.model_dump(mode="json"),
+            "train_config": self.cfg.model_dump(),
+            "model": self.net.state_dict(),
+            "progress": {"global_step": self.global_step, "update": self.update, "wall_time": self.wall_time},
+        }
+        if full:
+            p["optimizer"] = self.opt.state_dict()
+            p["rng"] = {
+                "env": self.env.rng.bit_generator.state,
+                "shuffle": self.shuffle_rng.bit_generator.state,
+                "sample": self.sample_gen.get_state(),
+                "torch": torch.get_rng_state(),
+            }
+            p["carry"] = {
+                "env_state": {f.name: getattr(self.env.state, f.name) for f in fields(State)},
+                "obs": {f.name: getattr(self.obs, f.name) for f in fields(Observation)},
+                "hidden": self.hidden.cpu(),
+                "next_start": self.next_start.cpu(),
+                "ep_return": self.ep_return,
+            }
+        return p
+
+    def save(self) -> Path:
+        path = self.run_dir / TRAINING_FILE
+        save_checkpoint(path, self.payload(full=True))
+        return path
+
+    def export_policy(self, path: Path) -> Path:
+        save_checkpoint(path, self.payload(full=False))
+        return path
+
+    def restore(self, data: dict[str, Any]) -> None:
+        """Continue from a full training checkpoint (see :meth:`payload`)."""
+        self.net.load_state_dict(data["model"])
+        self.opt.load_state_dict(data["optimizer"])
+        prog = data["progress"]
+        self.global_step, self.update, self.wall_time = prog["global_step"], prog["update"], prog.get("wall_time", 0.0)
+        rng = data["rng"]
+        self.env.rng.bit_generator.state = rng["env"]
+        self.shuffle_rng.bit_generator.state = rng["shuffle"]
+        self.sample_gen.set_state(rng["sample"])
+        torch.set_rng_state(rng["torch"])
+        carry = data["carry"]
+        self.env.state = State(**carry["env_state"])
+        self.obs = Observation(**carry["obs"])
+        self.hidden = carry["hidden"].to(self.device)
+        self.next_start = carry["next_start"].to(self.device)
+        self.ep_return = carry["ep_return"]
+
+    @classmethod
+    def from_checkpoint(cls, run_dir: Path, total_steps: int | None = None, recorder=None) -> Trainer:
+        data = read_checkpoint(Path(run_dir) / TRAINING_FILE)
+        if "optimizer" not in data:
+            raise ValueError(f"{run_dir}: the checkpoint is a policy export, not a training state; cannot resume")
+        cfg = TrainConfig.model_validate(data["train_config"])
+        if total_steps is not None:
+            cfg = cfg.model_copy(update={"total_steps": total_steps})
+        scenario = Scenario.model_validate(data["scenario"])
+        trainer = cls(cfg, run_dir, scenario=scenario, net_config=HamronNetConfig.model_validate(data["net_config"]), recorder=recorder)
+        trainer.restore(data)
+        return trainer
