@@ -48,7 +48,7 @@ def timeit(fn, repeats: int) -> tuple[float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--nodes", type=int, default=13, help="graph nodes N (ego + robots + humans)")
+    ap.add_argument("--nodes", type=int, default=18, help="graph nodes N (paper_default: 3 robots + 15 humans)")
     ap.add_argument("--batch", type=int, default=768, help="agents B for inference")
     ap.add_argument("--seq-len", type=int, default=16, help="chunk length T of forward_sequence")
     ap.add_argument("--samples", type=int, default=12288, help="T*B samples per update pass")
@@ -56,7 +56,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--dtypes", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
     ap.add_argument(
-        "--set", nargs="*", default=[], metavar="FIELD=JSON",
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=JSON",
         help="override HamronNetConfig fields, e.g. node_embed=32 'lidar_channels=[8,16,32,32]'",
     )
     args = ap.parse_args()
@@ -88,15 +91,11 @@ def main() -> None:
         loss.backward()
 
     print(f"forward: B={args.batch}; seq+backward: T={T} x B={Bs}; wall / CPU time, ms")
-    print(f"{'threads':>7} {'dtype':>6} {'forward':>16} {'seq+backward':>18} {'samples/s (wall)':>18}")
+    print(f"{'threads':>7} {'dtype':>6} {'forward':>16} {'seq+backward':>18} {'update samples/s wall / CPU':>28}")
     for threads in args.threads:
         torch.set_num_threads(threads)
         for name in args.dtypes:
-            ctx = (
-                (lambda: torch.autocast("cpu", dtype=torch.bfloat16))
-                if name == "bf16"
-                else contextlib.nullcontext
-            )
+            ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if name == "bf16" else contextlib.nullcontext
 
             def run(fn, ctx=ctx):
                 def wrapped():
@@ -106,8 +105,10 @@ def main() -> None:
                 return wrapped
 
             (wi, ci), (wu, cu) = timeit(run(infer), args.repeats), timeit(run(update), args.repeats)
-            print(f"{threads:>7} {name:>6} {wi * 1e3:>7.1f} / {ci * 1e3:>6.1f} "
-                  f"{wu * 1e3:>8.0f} / {cu * 1e3:>7.0f} {args.samples / wu:>18,.0f}")
+            print(
+                f"{threads:>7} {name:>6} {wi * 1e3:>7.1f} / {ci * 1e3:>6.1f} "
+                f"{wu * 1e3:>8.0f} / {cu * 1e3:>7.0f} {args.samples / wu:>18,.0f} / {args.samples / cu:>7,.0f}"
+            )
 
 
 if __name__ == "__main__":

@@ -13,9 +13,9 @@ flat agent axis ``B`` (environments x robots)::
 
 Choices the paper leaves open, and ours:
 
-- **Attention.** Both GAT layers are multi-head scaled dot-product attention (a "transformer"
-  flavour of GAT) over the padded node set, masked by hand; dense masked attention was 4x faster
-  here than a sparse graph library. Layer 1 runs over all pairs (i <- j) so that every node
+- **Attention.** Both GAT layers are scaled dot-product attention (a "transformer" flavour of
+  GAT; ``gat_heads`` heads, 1 by default) over the padded node set, masked by hand; DESIGN.md
+  measured dense masked attention 4x faster than a sparse graph library. Layer 1 runs over all pairs (i <- j) so that every node
   sees its neighbours; layer 2 is only evaluated for the ego query, since the policy reads only
   the ego node of the crowd graph (the other rows of G_c would be computed and thrown away).
 - **Interaction filter.** One (keep, drop) logit pair per edge ego <- j from an MLP over the
@@ -38,6 +38,12 @@ Choices the paper leaves open, and ours:
 - **GRU.** Our own cell with the same equations as :class:`torch.nn.GRUCell`, so that the
   input projection of a whole sequence runs as one matmul over T*B and only the hidden-state
   projection is sequential.
+
+Speed (the PPO update dominates training; see ``bench/net_bench.py``): the encoders run once over
+all T*B samples; the 1D convs run channels-last; attention scores are laid out with keys on dim 1
+(softmax over a short last axis is slow on CPU); q/k/v are separate layers (contiguous for bmm);
+a 2-class softmax is a sigmoid; and no per-step ``x[t]`` or repeated ``x[:, 0]`` selects (each
+select's backward zero-fills the whole source tensor). The defaults are sized for a 2-core CPU.
 """
 
 from __future__ import annotations
@@ -96,12 +102,8 @@ class HamronNetConfig(BaseModel):
     state_features: int = Field(64, ge=1, description="State feature width.")
 
     # Interaction filter and crowd graph.
-    node_embed: int = Field(
-        32, ge=1, description="Node embedding width D (both GAT layers); cost grows ~D^2 per node."
-    )
-    gat_heads: int = Field(
-        1, ge=1, description="Attention heads per GAT layer (must divide node_embed); 2 cost ~1.6x."
-    )
+    node_embed: int = Field(32, ge=1, description="Node embedding width D (both GAT layers); cost grows ~D^2 per node.")
+    gat_heads: int = Field(1, ge=1, description="Attention heads per GAT layer (must divide node_embed); 2 cost ~1.6x.")
     keep_hidden: int = Field(32, ge=1, description="Hidden width of the keep/drop logit MLP.")
     gumbel_tau: float = Field(1.0, gt=0, description="Gumbel-softmax temperature (training mode).")
     keep_bias_init: float = Field(
@@ -212,11 +214,7 @@ class StateEncoder(nn.Module):
     def __init__(self, cfg: HamronNetConfig):
         super().__init__()
         scale = [
-            1.0
-            if f in self._UNITLESS
-            else 1.0 / cfg.speed_scale
-            if f in self._SPEEDS
-            else 1.0 / cfg.distance_scale
+            1.0 if f in self._UNITLESS else 1.0 / cfg.speed_scale if f in self._SPEEDS else 1.0 / cfg.distance_scale
             for f in STATE_FIELDS
         ]
         self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
@@ -486,9 +484,7 @@ class HamronNet(nn.Module):
         hseq = torch.stack(hs)  # [T, B, H]
         mean, log_std, value = self._heads(hseq, state)
         unflat = lambda a: None if a is None else a.view(T, B, *a.shape[1:])  # noqa: E731
-        return NetOutput(
-            mean, log_std, value, h, unflat(attention), unflat(keep), unflat(keep_prob), unflat(noise)
-        )
+        return NetOutput(mean, log_std, value, h, unflat(attention), unflat(keep), unflat(keep_prob), unflat(noise))
 
 
 # --------------------------------------------------------------------------------------------

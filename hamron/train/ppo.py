@@ -36,7 +36,7 @@ from hamron.sim.metrics import EpisodeLog
 from hamron.sim.observation import STATE_DIM, Observation, S
 from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.simulator import REWARD_TERMS
-from hamron.sim.state import State
+from hamron.sim.state import TIMEOUT, State
 from hamron.train.config import TrainConfig
 
 
@@ -191,7 +191,9 @@ class Trainer:
             ended = info["outcome"].reshape(-1) != 0
             returns += self.ep_return[ended].tolist()
             self.ep_return[ended | info["reset_agents"].reshape(-1)] = 0.0
-            log.add_info(info)
+            # A robot respawned mid-episode and cut off by the episode's end is not a timeout.
+            full = (info["outcome"] != TIMEOUT) | (info["ep_steps"] >= self.scenario.sim.max_steps)
+            log.add_info(info, where=full)
             for k in REWARD_TERMS:
                 term_sums[k] += float(info[k].sum())
         self.chunk_h = torch.stack(chunk_h)  # [T / L, B, H]
@@ -338,6 +340,8 @@ class Trainer:
                 )
                 if self.update % cfg.checkpoint_every == 0 or self.update == self.num_updates or self.stop_requested:
                     self.save()
+                    if self.recorder is not None:
+                        self.recorder.flush()  # merges this session's part into train.rrd
         finally:
             bar.close()
             for s, h in previous.items():

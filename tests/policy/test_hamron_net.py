@@ -173,8 +173,12 @@ def test_permuting_other_nodes_changes_nothing(perm_seed, n, deterministic):
     B = 4
     lidar, state, nodes, mask = make_inputs((B,), n, seed=perm_seed % 1000)
     noise = sample_gumbel((B, n, 2), torch.Generator().manual_seed(perm_seed))
-    perm = torch.cat([torch.zeros(1, dtype=torch.long),
-                      1 + torch.randperm(n - 1, generator=torch.Generator().manual_seed(perm_seed))])
+    perm = torch.cat(
+        [
+            torch.zeros(1, dtype=torch.long),
+            1 + torch.randperm(n - 1, generator=torch.Generator().manual_seed(perm_seed)),
+        ]
+    )
     net.train(not deterministic)
     out = net(lidar, state, nodes, mask, gumbel_noise=noise)
     out2 = net(lidar, state, nodes[:, perm], mask[:, perm], gumbel_noise=noise[:, perm])
@@ -290,8 +294,7 @@ def test_forward_sequence_equals_stepping_with_resets(deterministic):
     h = h0
     for t in range(T):
         h = torch.where(starts[t].unsqueeze(-1), 0.0, h)
-        step = net(lidar[t], state[t], nodes[t], mask[t], h,
-                   deterministic_mask=deterministic, gumbel_noise=noise[t])
+        step = net(lidar[t], state[t], nodes[t], mask[t], h, deterministic_mask=deterministic, gumbel_noise=noise[t])
         h = step.h_new
         torch.testing.assert_close(seq.mean[t], step.mean, atol=ATOL, rtol=1e-4)
         torch.testing.assert_close(seq.value[t], step.value, atol=ATOL, rtol=1e-4)
