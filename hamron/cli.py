@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from hamron.train.cli import add_train_parser
+from hamron.train.cli import add_export_parser, add_train_parser
 
 
 def _scenario(args):
@@ -99,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     sh.set_defaults(func=cmd_scenario_show)
 
     add_train_parser(sub)
+    add_export_parser(sub)
 
     return p
 

@@ -97,3 +97,46 @@ def cmd_train(args) -> int:
         f" SPS {last.get('charts/SPS', float('nan')):.0f}; checkpoint {ckpt}"
     )
     return 0
+
+
+def add_export_parser(sub) -> None:
+    p = sub.add_parser("export", help="turn a training run into a small checkpoint folder (policy, config, summary, evaluation)")
+    p.add_argument("--run", type=check_run_dir, required=True, help="the run folder (runs/NAME)")
+    p.add_argument("--out", type=check_run_dir, required=True, help="the checkpoint folder to write (checkpoints/NAME)")
+    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes (0: skip the evaluation)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_export(args) -> int:
+    import json
+
+    from hamron.evaluate import evaluate
+    from hamron.policy.checkpoint import POLICY_FILE, load_checkpoint_policy, read_checkpoint, save_checkpoint
+    from hamron.sim.metrics import metrics_to_json
+    from hamron.sim.scenario import Scenario, atomic_write_text
+    from hamron.train.recorder import summarize_recording
+
+    data = read_checkpoint(args.run / TRAINING_FILE)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    keep = ("net_config", "scenario", "train_config", "model", "progress")
+    save_checkpoint(out / POLICY_FILE, {k: data[k] for k in keep})
+    config = {k: data[k] for k in ("net_config", "scenario", "train_config", "progress")}
+    atomic_write_text(out / "config.json", json.dumps(config, indent=2) + "\n")
+    rrd = args.run / "train.rrd"
+    if rrd.is_file():
+        atomic_write_text(out / "recording_summary.json", json.dumps(summarize_recording(rrd), indent=2) + "\n")
+    if args.episodes > 0:
+        sc = Scenario.model_validate(data["scenario"])
+        policy = load_checkpoint_policy(out, sc.sim)
+        log = evaluate(policy, sc, args.episodes, seed=args.seed)
+        result = {
+            "command": f"hamron simulate --policy {out} --scenario {sc.name} --robots {sc.num_robots} --episodes {args.episodes} --seed {args.seed} --json",
+            "scenario": sc.name, "robots": sc.num_robots, "episodes": args.episodes, "seed": args.seed,
+            "robot_episodes": len(log), "metrics": metrics_to_json(log.summary()),
+        }  # fmt: skip
+        atomic_write_text(out / "eval.json", json.dumps(result, indent=2) + "\n")
+        print(json.dumps(result["metrics"]["success"]), json.dumps(result["metrics"]["collision"]))
+    print(f"wrote {out}")
+    return 0
