@@ -24,7 +24,7 @@ class Policy(ABC):
     def __init__(self, sim: SimConfig):
         self.sim = sim
 
-    def reset(self, done: np.ndarray | None = None) -> None:
+    def reset(self, done: np.ndarray | None = None) -> None:  # noqa: B027 - a no-op default
         """Forget recurrent state for every agent (``done is None``) or where ``done [B]`` is True.
 
         Stateless policies need not override this.

@@ -18,7 +18,7 @@ norm <= the state's ``pref_speed``; inactive agents get zeros.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -94,9 +94,7 @@ def _clip_speed(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     return v * scale[:, None]
 
 
-def look_before_moving(
-    v: np.ndarray, fov_deg: float, margin_deg: float, blind_speed: float
-) -> np.ndarray:
+def look_before_moving(v: np.ndarray, fov_deg: float, margin_deg: float, blind_speed: float) -> np.ndarray:
     """Cut to ``blind_speed`` every velocity ``v [B, 2]`` (robot frame) that points more than
     ``fov_deg / 2 - margin_deg`` off the heading, where the LiDAR does not look: the robot's yaw
     follows its velocity, so the slow step turns it to see before it drives there. A no-op
@@ -121,9 +119,7 @@ class _LidarPolicy(Policy):
 
     def _check(self, inp: _Inputs) -> None:
         if inp.lidar.shape[1] != self._cos.shape[0]:
-            raise ValueError(
-                f"observation has {inp.lidar.shape[1]} LiDAR rays, config {self._cos.shape[0]}"
-            )
+            raise ValueError(f"observation has {inp.lidar.shape[1]} LiDAR rays, config {self._cos.shape[0]}")
 
 
 class StraightToGoal(Policy):
@@ -146,8 +142,9 @@ class SocialForceParams:
     """Social force of the robot. Strengths and ranges come from ``SocialForceConfig`` (the
     humans' model); the rest shape how the robot reads its sensors."""
 
-    force: SocialForceConfig = field(default_factory=SocialForceConfig)
-    """tau (goal relaxation, s), v0/sigma (agent repulsion), u0/r (geometry repulsion)."""
+    force: SocialForceConfig | None = None
+    """tau (goal relaxation, s), v0/sigma (agent repulsion), u0/r (geometry repulsion); None:
+    the simulator's human model, ``sim.human.social_force``."""
     view_angle_deg: float = 100.0
     """Half-angle of the robot's 'field of view' for agent forces (Helbing's 2phi = 200 deg)."""
     out_of_view_weight: float = 0.5
@@ -274,12 +271,13 @@ class SocialForcePolicy(_LidarPolicy):
         inp = _inputs(obs)
         self._check(inp)
         p = self.params
+        f = p.force if p.force is not None else self.sim.human.social_force
         out = np.zeros((inp.active.shape[0], 2))
         _social_force_batch(
             inp.lidar, self._cos, self._sin, inp.goal, inp.vel, inp.radius, inp.pref_speed,
             inp.node_p0, inp.node_r, inp.mask, inp.active,
             float(self.sim.lidar.max_range), float(self.sim.dt),
-            p.force.tau, p.force.v0, p.force.sigma, p.force.u0, p.force.r,
+            f.tau, f.v0, f.sigma, f.u0, f.r,
             math.cos(math.radians(p.view_angle_deg)), p.out_of_view_weight,
             p.obstacle_dist, p.cluster_gap, p.agent_filter_tol, out,
         )  # fmt: skip
@@ -296,6 +294,9 @@ class OrcaParams:
 
     time_horizon: float = 3.0
     """tau (s): velocities must stay collision-free with agents for this long."""
+    min_horizon: float = 0.5
+    """When the half-planes leave no velocity, the agents' horizon is halved down to this (s)
+    before falling back to the least-violation LP: short-term safety first."""
     obstacle_horizon: float = 1.0
     """tau_obs (s): the same for static obstacles (shorter: the robot may approach walls)."""
     neighbor_dist: float = 5.0
@@ -312,7 +313,7 @@ class OrcaParams:
     """Radius given to each obstacle point (m); the point is on the obstacle's surface."""
     agent_filter_tol: float = 0.15
     """Hits within a visible agent's radius plus this (m) are that agent, not an obstacle."""
-    safety_margin: float = 0.05
+    safety_margin: float = 0.1
     """Added to every combined radius (m): slack for discrete steps and estimated velocities."""
     robot_responsibility: float = 0.5
     """Share of avoidance taken against another robot (which runs the same rule)."""
@@ -321,7 +322,7 @@ class OrcaParams:
     right_bias_deg: float = 10.0
     """When a constraint binds, the preferred velocity is turned this far clockwise (to the
     right) before solving: it breaks the mirror symmetry that deadlocks symmetric scenes."""
-    blocked_bias_deg: float = 0.0
+    blocked_bias_deg: float = 80.0
     """Extra clockwise turn, scaled by how blocked the robot is (1 - the unbiased solution's
     progress along the preferred velocity, clipped to [0, 1])."""
     blind_margin_deg: float = 30.0
@@ -339,8 +340,8 @@ class OrcaPolicy(_LidarPolicy):
     """ORCA on the robot's observation.
 
     Neighbours: the visible nodes but the ego, at ``p0`` with velocity ``(p1 - p0) / dt`` from
-    the predicted trajectory; static obstacles: LiDAR hits (thinned along each surface) as motionless
-    points, kept as hard constraints while they are feasible. The robot's own optimisation
+    the predicted trajectory; static obstacles: LiDAR hits (thinned along each surface) as
+    motionless points, kept as hard constraints while they are feasible. The robot's own optimisation
     velocity is its current velocity; the result is the velocity closest to straight-to-goal
     inside all ORCA half-planes and the preferred-speed disc (least maximal violation if empty).
     """
@@ -368,7 +369,8 @@ class OrcaPolicy(_LidarPolicy):
             inp.lidar, self._cos, self._sin, inp.goal, inp.vel, inp.radius, inp.pref_speed,
             inp.node_p0, inp.node_p1, inp.node_r, inp.node_is_robot, inp.mask, inp.active,
             float(self.sim.lidar.max_range), float(self.sim.dt),
-            float(p.time_horizon), float(p.obstacle_horizon), float(p.neighbor_dist),
+            float(p.time_horizon), float(min(p.min_horizon, p.time_horizon)),
+            float(p.obstacle_horizon), float(p.neighbor_dist),
             int(p.max_neighbors), float(p.obstacle_dist), float(p.obstacle_spacing),
             int(p.max_obstacle_points),
             float(p.obstacle_radius), float(p.agent_filter_tol), float(p.safety_margin),
@@ -394,9 +396,7 @@ def make_baseline(name: str, sim: SimConfig) -> Policy:
     try:
         cls = _REGISTRY[name]
     except KeyError:
-        raise ValueError(
-            f"unknown baseline {name!r}; valid names: {', '.join(BASELINE_NAMES)}"
-        ) from None
+        raise ValueError(f"unknown baseline {name!r}; valid names: {', '.join(BASELINE_NAMES)}") from None
     return cls(sim)
 
 

@@ -21,6 +21,14 @@ off, the new optimum lies on its line, a 1D problem over the earlier constraints
 empty, ``lp3`` minimises the largest violation ``max_k delta_k(v)`` over the disc (the paper's
 3D program in ``(v, d)``, solved incrementally by projecting onto each binding plane). The first
 ``n_hard`` constraints (static obstacles) are kept hard in ``lp3`` when they are feasible alone.
+
+The policy kernel (``orca_batch``) adds three things of ours to the paper's method, each for a
+failure seen in our closed-loop runs at dt = 0.25 s: (1) while the agents' half-planes leave no
+velocity, their horizon is halved (down to a minimum) before the least-violation fallback, so
+near-term contacts are avoided first; (2) when a constraint binds, the preferred velocity is
+turned clockwise (more the more blocked the robot is), which breaks the mirror symmetry that
+stalls symmetric scenes (robots on a circle) into a common roundabout; (3) static obstacles are
+the robot's own LiDAR hits, thinned along each surface, with a shorter horizon.
 """
 
 from __future__ import annotations
@@ -156,9 +164,7 @@ def solve(q, n, count, n_hard, vmax, px, py):
     return False, vx, vy
 
 
-def solve_lp(
-    points: np.ndarray, normals: np.ndarray, vmax: float, v_pref, n_hard: int = 0
-) -> tuple[np.ndarray, bool]:
+def solve_lp(points: np.ndarray, normals: np.ndarray, vmax: float, v_pref, n_hard: int = 0) -> tuple[np.ndarray, bool]:
     """Python entry to :func:`solve`: half-planes ``points [K, 2]``, unit ``normals [K, 2]``.
 
     Returns ``(v [2], feasible)``.
@@ -307,6 +313,7 @@ def orca_batch(
     max_range,
     dt,
     time_horizon,
+    min_horizon,
     obstacle_horizon,
     neighbor_dist,
     max_neighbors,
@@ -335,6 +342,7 @@ def orca_batch(
     nr = np.empty(N)
     nd = np.empty(N)
     nidx = np.empty(N, dtype=np.int64)
+    sel = np.empty((N, 6))  # chosen neighbours: p (2), v_A - v_B (2), combined radius, share
     for b in range(B):
         if not active[b]:
             out[b, 0] = 0.0
@@ -365,22 +373,20 @@ def orca_batch(
             m_nb += 1
         # static obstacle points (LiDAR hits not on a visible agent) -> hard constraints first
         n_obs = lidar_obstacle_points(
-            lidar[b], cos_a, sin_a, max_range, obstacle_dist, obstacle_spacing,
-            npx, npy, nr, m_nb, agent_filter_tol, obs_pts,
-        )
+            lidar[b], cos_a, sin_a, max_range, obstacle_dist, obstacle_spacing, npx, npy, nr, m_nb,
+            agent_filter_tol, obs_pts,
+        )  # fmt: skip
         count = 0
         r_obs = ra + obstacle_radius + safety_margin
         for k in range(n_obs):
-            ux, uy, nx, ny = orca_halfplane(
-                obs_pts[k, 0], obs_pts[k, 1], vax, vay, r_obs, obstacle_horizon, dt
-            )
+            ux, uy, nx, ny = orca_halfplane(obs_pts[k, 0], obs_pts[k, 1], vax, vay, r_obs, obstacle_horizon, dt)
             q[count, 0], q[count, 1] = vax + ux, vay + uy
             nrm[count, 0], nrm[count, 1] = nx, ny
             count += 1
         n_hard = count
         # nearest max_neighbors within neighbor_dist (surface distance), nearest first
-        taken = 0
-        while taken < max_neighbors:
+        m_sel = 0
+        while m_sel < max_neighbors:
             best = -1
             best_d = neighbor_dist
             for i in range(m_nb):
@@ -392,21 +398,30 @@ def orca_batch(
             nd[best] = np.inf
             j = nidx[best]
             px, py = npx[best], npy[best]
-            vbx = (node_p1[b, j, 0] - px) / dt
-            vby = (node_p1[b, j, 1] - py) / dt
-            resp = robot_responsibility if node_is_robot[b, j] else human_responsibility
-            ux, uy, nx, ny = orca_halfplane(
-                px, py, vax - vbx, vay - vby, ra + nr[best] + safety_margin, time_horizon, dt
-            )
-            q[count, 0], q[count, 1] = vax + resp * ux, vay + resp * uy
-            nrm[count, 0], nrm[count, 1] = nx, ny
-            count += 1
-            taken += 1
-        ok, vx, vy = solve(q, nrm, count, n_hard, vmax, pvx, pvy)
+            sel[m_sel, 0], sel[m_sel, 1] = px, py
+            sel[m_sel, 2] = vax - (node_p1[b, j, 0] - px) / dt  # relative velocity v_A - v_B
+            sel[m_sel, 3] = vay - (node_p1[b, j, 1] - py) / dt
+            sel[m_sel, 4] = ra + nr[best] + safety_margin
+            sel[m_sel, 5] = robot_responsibility if node_is_robot[b, j] else human_responsibility
+            m_sel += 1
+        count = n_hard + m_sel
+        # Solve with the full horizon; while infeasible, halve it (down to min_horizon): the
+        # nearer-term constraints are weaker, so the robot at least avoids the first contacts.
+        tau = time_horizon
+        while True:
+            for i in range(m_sel):
+                ux, uy, nx, ny = orca_halfplane(sel[i, 0], sel[i, 1], sel[i, 2], sel[i, 3], sel[i, 4], tau, dt)
+                k = n_hard + i
+                q[k, 0], q[k, 1] = vax + sel[i, 5] * ux, vay + sel[i, 5] * uy
+                nrm[k, 0], nrm[k, 1] = nx, ny
+            ok, vx, vy = solve(q, nrm, count, n_hard, vmax, pvx, pvy)
+            if ok or tau <= min_horizon:
+                break
+            tau = max(0.5 * tau, min_horizon)
         if (vx - pvx) ** 2 + (vy - pvy) ** 2 > 1e-8:
-            # Constrained: aim a little to the right. A symmetric scene (e.g. robots on a circle)
-            # gives a mirror-symmetric constraint set whose optimum is pure braking: a deadlock.
-            # A common right-hand bias turns it into a roundabout.
+            # Constrained: aim to the right. A symmetric scene (e.g. robots on a circle) gives
+            # a mirror-symmetric constraint set whose optimum is pure braking: a deadlock.
+            # A common right-hand bias, stronger the more blocked, makes it a roundabout.
             pp = pvx * pvx + pvy * pvy
             progress = (vx * pvx + vy * pvy) / pp if pp > 1e-12 else 1.0
             ang = bias_angle[b] + blocked_bias * min(max(1.0 - progress, 0.0), 1.0)

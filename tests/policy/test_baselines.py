@@ -22,15 +22,15 @@ from hamron.policy.baselines import (
     StraightToGoal,
     make_baseline,
 )
-from hamron.policy.orca import orca_halfplane, solve_lp
+from hamron.policy.orca import lidar_obstacle_points, orca_halfplane, solve_lp
 from hamron.sim.config import SimConfig
 from hamron.sim.observation import (
     NODE_RADIUS,
     NODE_TRAJ_START,
     NODE_TYPES,
     STATE_DIM,
-    S,
     Observation,
+    S,
     lidar_angles,
     node_dim,
 )
@@ -92,9 +92,7 @@ def make_obs(
     if lidar is None:
         lidar = np.full((B, sim.lidar.num_rays), sim.lidar.max_range, np.float32)
     active = np.ones(B, bool) if active is None else np.asarray(active, bool)
-    return Observation(
-        lidar=np.asarray(lidar, np.float32), state=state, nodes=nodes, mask=mask, active=active
-    )
+    return Observation(lidar=np.asarray(lidar, np.float32), state=state, nodes=nodes, mask=mask, active=active)
 
 
 def wall_scan(x_wall: float | None = None, y_wall: float | None = None, sim: SimConfig = SIM):
@@ -253,9 +251,7 @@ def test_orca_halfplane_overlap_separates_within_one_step():
 # ------------------------------------------------------------------------------------- the LPs
 
 
-halfplane_sets = st.lists(
-    st.tuples(st.floats(-math.pi, math.pi), st.floats(-1.2, 0.9)), min_size=1, max_size=8
-)
+halfplane_sets = st.lists(st.tuples(st.floats(-math.pi, math.pi), st.floats(-1.2, 0.9)), min_size=1, max_size=8)
 
 
 def _planes(spec):
@@ -363,6 +359,34 @@ def test_orca_avoids_lidar_obstacle(offset):
     assert np.linalg.norm(a - [1.0, 0.0]) > 0.05  # so it reacts: slows or swerves
     # no contact with the post within the obstacle horizon (the policy sees it as points)
     assert not in_vo(a, c, rp + RADIUS, params.obstacle_horizon)
+
+
+def test_lidar_obstacle_points_cover_the_seen_surface():
+    """Thinned hits: nearest first, capped, and every hit within spacing of a kept point."""
+    ang = lidar_angles(SIM.lidar.fov_deg, SIM.lidar.num_rays)
+    ranges = wall_scan(x_wall=1.0, y_wall=-0.8).astype(np.float64)
+    spacing, max_dist = 0.2, 2.5
+    none = np.zeros(0)
+    out = np.zeros((200, 2))
+    k = lidar_obstacle_points(
+        ranges, np.cos(ang), np.sin(ang), SIM.lidar.max_range, max_dist, spacing, none, none, none, 0, 0.15, out
+    )
+    kept = out[:k]
+    hits = ranges < max_dist
+    pts = np.stack([ranges[hits] * np.cos(ang[hits]), ranges[hits] * np.sin(ang[hits])], -1)
+    assert 0 < k < hits.sum()  # thinned
+    d = np.linalg.norm(kept, axis=1)
+    assert np.all(np.diff(d) >= -1e-12)  # nearest first
+    gap = np.linalg.norm(pts[:, None] - kept[None], axis=-1).min(1)
+    assert gap.max() <= spacing + 1e-9
+    capped = np.zeros((5, 2))
+    assert (
+        lidar_obstacle_points(
+            ranges, np.cos(ang), np.sin(ang), SIM.lidar.max_range, max_dist, spacing, none, none, none, 0, 0.15, capped
+        )
+        == 5
+    )
+    np.testing.assert_allclose(capped, kept[:5])
 
 
 def test_orca_ignores_lidar_hits_on_detected_agents():
@@ -557,5 +581,16 @@ def test_orca_ten_robots_circle_swap():
     starts = np.stack([np.cos(ang), np.sin(ang)], -1) * radius
     robots = [(tuple(s), tuple(-s)) for s in starts]
     outcome, min_gap = run_episode(_scenario(robots, max_steps=300), "orca")
+    assert (outcome == SUCCESS).all(), outcome
+    assert min_gap > 0.0
+
+
+def test_orca_random_robot_crossings_without_collision():
+    """Six robots with random starts and goals (8 m apart) in an open arena, ten episodes."""
+    from hamron.sim.scenario import Robots, Scenario
+    from hamron.sim.state import SUCCESS
+
+    sc = Scenario(name="robots_only", robots=Robots(count=6), sim=SimConfig(end_mode="remove"))
+    outcome, min_gap = run_episode(sc, "orca", num_envs=10, seed=3)
     assert (outcome == SUCCESS).all(), outcome
     assert min_gap > 0.0
