@@ -72,8 +72,10 @@ Implementation. Per environment the active humans and the circles are packed int
 structure-of-arrays rows, and the inner loops run branch-free so that LLVM vectorises them
 (AVX2, 4 doubles); exp is ``exp_neg``, a vectorisable polynomial (relative error < 1e-13). The
 sums over others run in a fixed order, so the serial path, the parallel path, a cached and a
-fresh compilation all give the same bits. Cost (15 humans, 15 circles, 4 walls): about 2.5 us of
-one core per environment on an idle machine.
+fresh compilation all give the same bits. Cost with 15 humans, 15 circles and 4 walls, measured
+on our shared 2-core machine (best of 40 runs; busy neighbours can make it several times worse,
+the parallel path most): about 4 us of one core per environment; E = 256 on 2 threads ~2 us
+per environment; a whole E = 1 call ~5.4 us.
 """
 
 from __future__ import annotations
@@ -167,9 +169,10 @@ def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments,
     """New velocities of environment ``e``'s humans, written to ``out_vel[e]``.
 
     Shapes as in ``social_force_velocity``. Serial; safe to call from a ``prange`` over e.
-    The others (active humans), circles and walls are first packed into padded
-    structure-of-arrays rows, so that the inner loops run branch-free over a multiple of the
-    SIMD width; padding rows have weight 0 and sit far away.
+    The others (active humans) and the circles are first packed into structure-of-arrays rows
+    padded to a multiple of the SIMD width, so that the inner loops run branch-free. Padding
+    sits 1e6 m away; padding humans also have weight 0, and a padding circle's push (~1e-33
+    m/s^2) is below rounding. Walls (few) are looped over directly.
     """
     tau, v0, sigma, u0, rr, max_factor, step_time, cos_phi, out_w = params
     H = pos.shape[1]
@@ -365,16 +368,21 @@ def social_force_velocity(
     params: tuple[float, ...],  # from social_force_params, N_PARAMS floats
     dt: float,  # time step (s)
     out_vel: npt.NDArray[np.float64],  # [E, H, 2] written: new velocity (0 where inactive)
+    parallel: bool | None = None,  # None: parallel from _PARALLEL_MIN_E environments up
 ) -> None:
     """One social-force velocity update for every human of every environment (see module doc).
 
-    Writes ``out_vel``, which may be ``vel`` itself (each environment's velocities are read
-    before any is written); the caller then moves positions, ``pos += out_vel * dt``. Arrays are
+    Writes ``out_vel``, which may be ``vel`` itself (every velocity is read before it is
+    overwritten); the caller then moves positions, ``pos += out_vel * dt``. Arrays are
     float64 (``active`` bool), C-contiguous (another layout or dtype compiles another
     specialisation); O or W may be 0. Environments run in parallel (numba ``prange``) from
-    ``_PARALLEL_MIN_E`` environments up, serially below (no thread start-up for E = 1).
+    ``_PARALLEL_MIN_E`` environments up, serially below (no thread start-up for E = 1);
+    ``parallel`` forces either (serial can be the faster one when other processes keep the
+    cores busy). Both give the same bits.
     """
-    if pos.shape[0] >= _PARALLEL_MIN_E:
+    if parallel is None:
+        parallel = pos.shape[0] >= _PARALLEL_MIN_E
+    if parallel:
         _velocity_parallel(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)
     else:
         _velocity_serial(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)

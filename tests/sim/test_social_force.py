@@ -206,9 +206,13 @@ def test_serial_and_parallel_paths_agree():
     obstacles = np.concatenate([rng.uniform(-6, 6, (E, O, 2)), rng.uniform(0.2, 0.8, (E, O, 1))], -1)
     segments = rng.uniform(-6, 6, (E, W, 4))
     a, b = np.zeros_like(vel), np.zeros_like(vel)
-    sfm._velocity_serial(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, a)
-    sfm._velocity_parallel(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, b)
+    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, a, parallel=False)
+    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, b, parallel=True)
     np.testing.assert_array_equal(a, b)
+    c = np.zeros_like(vel)
+    for e in range(E):  # the per-environment kernel a fused step would call
+        sfm.env_social_force(e, pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, c)
+    np.testing.assert_array_equal(a, c)
 
 
 def test_exp_neg_accuracy():
