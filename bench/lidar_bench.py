@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from hamron.sim.lidar import lidar_scan  # noqa: E402
+from hamron.sim.lidar import _scan_serial, lidar_scan  # noqa: E402
 from hamron.sim.observation import lidar_angles  # noqa: E402
 
 HALF = 6.0  # arena half-width (m)
@@ -100,7 +100,8 @@ def main() -> None:
 
     print(f"{args.rays} rays, {args.fov:g} deg, {args.range:g} m; {N_OBS} obstacles, "
           f"{N_HUM} humans, {N_ROB} robots, 4 walls; numba {numba.__version__}, "
-          f"{numba.get_num_threads()} threads, load {os.getloadavg()[0]:.2f}")
+          f"{numba.get_num_threads()} threads, OMP_WAIT_POLICY="
+          f"{os.environ.get('OMP_WAIT_POLICY', '(unset)')}, load {os.getloadavg()[0]:.2f}")
 
     t0 = time.perf_counter()
     scene = make_scene(1, rng)
@@ -126,13 +127,16 @@ def main() -> None:
         r = rate(fn, one + (np.empty((1, 1, args.rays)),), args.seconds)
         print(f"  {name}: {1e6 / r:8.1f} us")
 
-    print("\n   E  impl      calls/s   robot-scans/s   ratio")
+    print("\n   E  impl            calls/s   robot-scans/s   vs numpy")
     for E in (1, 16, 256):
         sc = make_scene(E, rng) + (angles, args.range, np.empty((E, N_ROB, args.rays)))
-        r_nb = rate(lidar_scan, sc, args.seconds)
         r_np = rate(numpy_scan, sc, args.seconds)
-        print(f"{E:4d}  numba  {r_nb:10.0f}  {r_nb * E * N_ROB:14.0f}  {r_nb / r_np:6.1f}x")
-        print(f"{E:4d}  numpy  {r_np:10.0f}  {r_np * E * N_ROB:14.0f}")
+        rows = [("numba", rate(lidar_scan, sc, args.seconds))]
+        if E > 1:  # lidar_scan runs the parallel kernel; the serial twin for comparison
+            rows.append(("numba serial", rate(_scan_serial, sc, args.seconds)))
+        for name, r in rows:
+            print(f"{E:4d}  {name:12s} {r:10.0f}  {r * E * N_ROB:14.0f}  {r / r_np:7.1f}x")
+        print(f"{E:4d}  {'numpy':12s} {r_np:10.0f}  {r_np * E * N_ROB:14.0f}")
     print(f"load after: {os.getloadavg()[0]:.2f}")
 
 

@@ -37,6 +37,7 @@ from numba import njit, prange
 __all__ = ["swept_toi", "circle_toi", "segment_toi", "first_contact_points"]
 
 _INF = math.inf
+PARALLEL_MIN_ENVS = 8  # batches with fewer environments run the serial twin
 
 
 @njit(cache=True, nogil=True)
@@ -179,7 +180,7 @@ def swept_toi(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, s
 
     All arrays must be C-contiguous with these dtypes.
     """
-    fn = _toi_serial if p0.shape[0] <= 1 else _toi_parallel
+    fn = _toi_serial if p0.shape[0] < PARALLEL_MIN_ENVS else _toi_parallel
     fn(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle, segments,
        toi_out, hit_out)
 

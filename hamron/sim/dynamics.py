@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
+
+from hamron.sim.collision import circle_toi
 
 from hamron.sim.state import (
     COLLISION_HUMAN,
@@ -61,25 +62,6 @@ def robot_velocity(act, yaw, speed, active, out_v) -> None:
 
 
 @nb.njit(cache=True)
-def _first_touch(rx, ry, dx, dy, radius):
-    """Earliest s in [0, 1] with |(rx, ry) + s (dx, dy)| <= radius; inf if none."""
-    c = rx * rx + ry * ry - radius * radius
-    if c <= 0.0:
-        return 0.0
-    a = dx * dx + dy * dy
-    if a <= 0.0:
-        return np.inf
-    b = 2.0 * (rx * dx + ry * dy)
-    disc = b * b - 4.0 * a * c
-    if disc < 0.0:
-        return np.inf
-    s = (-b - math.sqrt(disc)) / (2.0 * a)
-    if s < 0.0 or s > 1.0:
-        return np.inf
-    return s
-
-
-@nb.njit(cache=True)
 def _advance_env(e, v, toi, hit, n_obst, n_hum, n_circ, dt, max_steps, pos, vel, yaw, goal, radius,
                  active, goal_dist, ep_steps, ep_length, ep_intrusions, intruding, t,
                  success, collided, truncated, outcome, potential):
@@ -95,7 +77,7 @@ def _advance_env(e, v, toi, hit, n_obst, n_hum, n_circ, dt, max_steps, pos, vel,
             vel[e, i, 1] = 0.0
             continue
         dx, dy = v[e, i, 0] * dt, v[e, i, 1] * dt
-        s_goal = _first_touch(pos[e, i, 0] - goal[e, i, 0], pos[e, i, 1] - goal[e, i, 1], dx, dy, radius[e, i])
+        s_goal = circle_toi(pos[e, i, 0] - goal[e, i, 0], pos[e, i, 1] - goal[e, i, 1], dx, dy, radius[e, i])
         frac = 1.0
         if s_goal <= 1.0 and s_goal < toi[e, i]:  # reached the goal before any contact
             success[e, i] = True

@@ -12,17 +12,21 @@ Algorithm (per robot, all in one compiled loop, ``prange`` over environments):
    (``|o - c|^2 - r^2 <= 0``) every ray of that robot returns 0.
 3. Circles. A circle at distance ``d > r`` can only be hit by rays within ``asin(r/d)`` of its
    bearing, and only if ``d - r < max_range``. That angular window is turned into index ranges of
-   rays (one ray of margin each side, so the culling is always a superset of the true hits; the
-   window is tried shifted by -2pi, 0, +2pi so that bearings across the +-pi wrap, and a 360 deg
-   field of view, are covered). Each ray in the window solves the quadratic
+   rays, with one ray of margin each side so that the culling is always a superset of the true
+   hits (the bearing comes from a polynomial atan2, good to 3.8e-8 rad, and the window is widened
+   by 1e-7 rad besides; culling decides only which rays are tested, never a range). Where the
+   window runs past either end of the ray span it is also tried shifted by -+2pi, so bearings
+   across the +-pi wrap, and a 360 deg field of view, are covered. Each ray in the window solves
+   the quadratic
    ``t^2 + 2 b t + c = 0`` with ``b = (o - centre) . u``, ``c = |o - centre|^2 - r^2``: a hit iff
    ``b < 0`` and ``b^2 - c >= 0`` (a tangent ray hits at the tangent point), at
    ``t = c / (-b + sqrt(b^2 - c))`` (the cancellation-free form of ``-b - sqrt(b^2 - c)``).
 4. Segments. The part of a segment within ``max_range`` of the origin is found by clipping the
    segment with the range disk (a quadratic in the segment parameter); a segment with no such
    part is skipped. The angular span of that part, seen from the origin, gives the ray window as
-   for circles (not culled when the origin lies on, or within 1e-9 m of, the segment's line). A ray
-   ``o + t u`` meets segment ``p1 + v (p2 - p1)`` where ``t = (q x s) / (u x s)``,
+   for circles (not culled when the origin lies within 1e-9 m of the segment's line, or sees the
+   segment across nearly 180 deg). A ray ``o + t u`` meets segment ``p1 + v (p2 - p1)`` where
+   ``t = (q x s) / (u x s)``,
    ``v = (q x u) / (u x s)`` with ``q = p1 - o``, ``s = p2 - p1`` (2D cross products); a hit iff
    ``t >= 0`` and ``0 <= v <= 1``. **A ray parallel to a segment never hits it**: parallel means
    ``|u x s| <= 1e-12 |s|`` (within about 1e-12 rad), where the two cross products are rounding
@@ -33,8 +37,12 @@ Culling is used when the ray angles are evenly spaced, increasing and span at mo
 ``observation.lidar_angles`` makes them); otherwise every ray is tested against every object,
 with the same results. Arithmetic is plain IEEE float64 (``fastmath=False``).
 
-Small batches (``E == 1``) run a serial twin of the kernel, which avoids the thread-pool launch
-cost; both twins are distinct compiled functions, so numba's on-disk cache keeps them apart.
+Small batches (``E < PARALLEL_MIN_ENVS``, default 8) run a serial twin of the kernel, which
+avoids the thread-pool launch cost; both twins are distinct compiled functions, so numba's
+on-disk cache keeps them apart. On a machine whose cores are busy with other processes, the
+OpenMP threading layer's default spin-waiting makes the parallel kernel slower than the serial
+one (measured 2-4x); ``OMP_WAIT_POLICY=PASSIVE`` in the environment, set before the first
+parallel call, avoids that (see ``bench/lidar_bench.py``).
 """
 
 from __future__ import annotations
@@ -48,6 +56,7 @@ __all__ = ["lidar_scan", "lidar_points"]
 
 _TWO_PI = 2.0 * math.pi
 _LINE_EPS = 1e-9  # m: an origin this close to a segment's line disables that segment's culling
+PARALLEL_MIN_ENVS = 8  # batches with fewer environments run the serial twin
 _PARALLEL_SIN = 1e-12  # a ray within this sine of a segment's direction counts as parallel
 
 
@@ -81,6 +90,32 @@ def _ray_setup(ray_angles):
     return ca, sa, a0, step, centre, cull
 
 
+# atan(a) on [0, 1] as an odd polynomial (Abramowitz & Stegun 4.4.49): |error| < 3.8e-8 rad
+_ATAN_C = (0.9999993329, -0.3332985605, 0.1994653599, -0.1390853351, 0.0964200441,
+           -0.0559098861, 0.0218612288, -0.0040540580)
+_ATAN_ERR = 1e-7  # rad, added to every culling window: > the approximation's error
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _approx_atan2(y, x):
+    """atan2(y, x) to within 3.8e-8 rad (mod 2pi), for the culling windows only, never a range."""
+    ax = abs(x)
+    ay = abs(y)
+    hi = max(ax, ay)
+    if hi == 0.0:
+        return 0.0
+    a = min(ax, ay) / hi
+    s = a * a
+    c = _ATAN_C
+    r = a * (c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * (c[5] + s * (
+        c[6] + s * c[7])))))))
+    if ay > ax:
+        r = 0.5 * math.pi - r
+    if x < 0.0:
+        r = math.pi - r
+    return -r if y < 0.0 else r
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _wrap(x):
     """x wrapped into [-pi, pi)."""
@@ -88,11 +123,11 @@ def _wrap(x):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _window(lo_ang, hi_ang, a0, step, n):
+def _window(lo_ang, hi_ang, a0, inv_step, n):
     """Indices [k0, k1] (inclusive, k0 > k1 if empty) of the rays in [lo_ang, hi_ang], plus one
     ray of margin each side."""
-    f0 = (lo_ang - a0) / step
-    f1 = (hi_ang - a0) / step
+    f0 = (lo_ang - a0) * inv_step
+    f1 = (hi_ang - a0) * inv_step
     if f1 < -1.0 or f0 > n:  # also guards the int conversion below against huge values
         return 1, 0
     k0 = int(math.ceil(f0)) - 1
@@ -141,6 +176,9 @@ def _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
     n = ca.shape[0]
     dx = np.empty(n)  # [n] world ray directions of the current robot
     dy = np.empty(n)  # [n]
+    inv_step = 1.0 / step if cull else 0.0
+    first = a0 - step  # first ray, less the margin
+    last = a0 + n * step  # last ray, plus the margin
     for r in range(R):
         row = out[e, r]  # [n]
         ox = origin[e, r, 0]
@@ -188,12 +226,15 @@ def _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
             if not cull:
                 _circle_rays(row, dx, dy, fx, fy, c, 0, n - 1)
                 continue
-            half = math.asin(min(rad / d, 1.0))
-            bearing = math.atan2(-fy, -fx) - yw
+            half = math.asin(min(rad / d, 1.0)) + _ATAN_ERR
+            bearing = _approx_atan2(-fy, -fx) - yw
             mid = centre + _wrap(bearing - centre)
-            for m in range(-1, 2):
-                cm = mid + m * _TWO_PI
-                k0, k1 = _window(cm - half, cm + half, a0, step, n)
+            lo = mid - half
+            hi = mid + half
+            for m in range(-1, 2):  # the window, and its images across the wrap when needed
+                if (m == 1 and lo >= first) or (m == -1 and hi <= last):
+                    continue
+                k0, k1 = _window(lo + m * _TWO_PI, hi + m * _TWO_PI, a0, inv_step, n)
                 if k0 <= k1:
                     _circle_rays(row, dx, dy, fx, fy, c, k0, k1)
 
@@ -227,14 +268,20 @@ def _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
             if abs(qx * sy_ - qy * sx) <= _LINE_EPS * math.sqrt(A):
                 _segment_rays(row, dx, dy, qx, qy, sx, sy_, tiny, 0, n - 1)
                 continue
-            b0 = math.atan2(qy + v0 * sy_, qx + v0 * sx) - yw
-            b1 = math.atan2(qy + v1 * sy_, qx + v1 * sx) - yw
+            b0 = _approx_atan2(qy + v0 * sy_, qx + v0 * sx) - yw
+            b1 = _approx_atan2(qy + v1 * sy_, qx + v1 * sx) - yw
             delta = _wrap(b1 - b0)  # span < pi seen from off the line
+            if abs(delta) > math.pi - 1e-6:  # too close to pi to trust which side: no culling
+                _segment_rays(row, dx, dy, qx, qy, sx, sy_, tiny, 0, n - 1)
+                continue
             mid = centre + _wrap(b0 + 0.5 * delta - centre)
-            half = 0.5 * abs(delta)
-            for m in range(-1, 2):
-                cm = mid + m * _TWO_PI
-                k0, k1 = _window(cm - half, cm + half, a0, step, n)
+            half = 0.5 * abs(delta) + _ATAN_ERR
+            lo = mid - half
+            hi = mid + half
+            for m in range(-1, 2):  # the window, and its images across the wrap when needed
+                if (m == 1 and lo >= first) or (m == -1 and hi <= last):
+                    continue
+                k0, k1 = _window(lo + m * _TWO_PI, hi + m * _TWO_PI, a0, inv_step, n)
                 if k0 <= k1:
                     _segment_rays(row, dx, dy, qx, qy, sx, sy_, tiny, k0, k1)
 
@@ -276,7 +323,7 @@ def lidar_scan(origin, yaw, circles, circle_valid, self_circle, segments, ray_an
 
     All arrays must be C-contiguous with these dtypes (numba compiles one version per layout).
     """
-    if origin.shape[0] <= 1:
+    if origin.shape[0] < PARALLEL_MIN_ENVS:
         _scan_serial(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
                      float(max_range), out)
     else:

@@ -36,6 +36,16 @@ def _point_segment_distance(px, py, x1, y1, x2, y2):
     return math.hypot(px - x1 - lam * sx, py - y1 - lam * sy)
 
 
+def _circle_distance(px, py, dx, dy, qx, qy, ex, ey):
+    """s -> centre distance of a mover (p + s d) and a moving circle (q + s e)."""
+    return lambda s: math.hypot(px + s * dx - qx - s * ex, py + s * dy - qy - s * ey)
+
+
+def _segment_distance(px, py, dx, dy, x1, y1, x2, y2):
+    """s -> distance of a mover's centre (p + s d) to a static segment."""
+    return lambda s: _point_segment_distance(px + s * dx, py + s * dy, x1, y1, x2, y2)
+
+
 def _argmin_convex(f):
     """Minimiser of a convex function on [0, 1] (ternary search, to ~1e-17)."""
     a, b = 0.0, 1.0
@@ -85,22 +95,13 @@ def ref_swept(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, s
             for c in range(C):
                 if c == self_circle[a] or not circ_valid[e, c]:
                     continue
-                qx, qy = circ_p0[e, c]
-                ex, ey = circ_disp[e, c]
-
-                def dist(s, qx=qx, qy=qy, ex=ex, ey=ey):
-                    return math.hypot(px + s * dx - qx - s * ex, py + s * dy - qy - s * ey)
-
+                dist = _circle_distance(px, py, dx, dy, *circ_p0[e, c], *circ_disp[e, c])
                 s_min = _argmin_convex(dist)
                 R = ra + circ_r[e, c]
                 pair[e, a, c] = (ref_pair_toi(dist, s_min, R + GROW),
                                  ref_pair_toi(dist, s_min, R - GROW))
             for w in range(W):
-                seg = segments[e, w]
-
-                def dist(s, seg=seg):
-                    return _point_segment_distance(px + s * dx, py + s * dy, *seg)
-
+                dist = _segment_distance(px, py, dx, dy, *segments[e, w])
                 s_min = _argmin_convex(dist)
                 pair[e, a, C + w] = (ref_pair_toi(dist, s_min, ra + GROW),
                                      ref_pair_toi(dist, s_min, ra - GROW))

@@ -92,7 +92,8 @@ def ref_scan(origin, yaw, circles, circle_valid, self_circle, segments, ray_angl
         for r in range(R):
             for k in range(n):
                 lo[e, r, k], hi[e, r, k] = ref_ray(
-                    origin[e, r, 0], origin[e, r, 1], yaw[e, r] + ray_angles[k],
+                    float(origin[e, r, 0]), float(origin[e, r, 1]),
+                    float(yaw[e, r]) + float(ray_angles[k]),
                     circles[e].tolist(), circle_valid[e].tolist(), int(self_circle[r]),
                     segments[e].tolist(), max_range)
     return lo, hi
@@ -281,6 +282,30 @@ def test_arena_border_from_the_centre():
     # distance to a square's border along angle a: L / max(|cos a|, |sin a|)
     expect = L / np.maximum(np.abs(np.cos(angles)), np.abs(np.sin(angles)))
     np.testing.assert_allclose(out, expect, atol=1e-9)
+
+
+def test_origin_on_a_wall():
+    """A centre exactly on a wall sees it at 0 in every (non-parallel) direction, both sides;
+    1e-12 m off the wall, only the rays towards it see it."""
+    angles = lidar_angles(360.0, 360)  # no ray exactly along the wall
+    out = scan1(segments=[(-1.0, 0.0, 1.0, 0.0)], angles=angles)
+    assert (out == 0.0).all()
+    out = scan1(segments=[(-1.0, 1e-12, 1.0, 1e-12)], angles=angles)
+    np.testing.assert_allclose(out[angles > 0], 0.0, atol=1e-9)
+    assert (out[angles < 0] == 6.0).all()
+    # a hair further off (culling is on for these): the right side, at every orientation
+    for gap in (1e-9 * 1.5, 1e-8, 1e-7):
+        for rot in np.linspace(-math.pi, math.pi, 60, endpoint=False):
+            c, s = math.cos(rot), math.sin(rot)
+            n = (-s * gap, c * gap)  # the wall's offset from the origin
+            wall = [(n[0] - c, n[1] - s, n[0] + c, n[1] + s)]
+            out = scan1(segments=wall, angles=angles, yaw=0.4)
+            lo, hi = ref_scan(np.zeros((1, 1, 2)), np.array([[0.4]]), np.zeros((1, 0, 3)),
+                              np.zeros((1, 0), bool), np.array([-1]), np.array([wall]), angles,
+                              6.0)
+            assert ((out >= lo[0, 0] - TOL) & (out <= hi[0, 0] + TOL)).all(), (gap, rot)
+            side = np.sin(0.4 + angles - rot)  # > 0: towards the wall
+            assert (out[side > 0.01] < 1e-4).all() and (out[side < -0.01] == 6.0).all()
 
 
 def test_parallel_ray_does_not_hit_segment():
