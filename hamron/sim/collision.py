@@ -37,6 +37,13 @@ from numba import njit, prange
 __all__ = ["swept_toi", "circle_toi", "segment_toi", "first_contact_points"]
 
 _INF = math.inf
+
+
+@njit(cache=True, nogil=True, inline="always")
+def norm(x, y):
+    """|(x, y)|. Kernels use this, not math.hypot: hypot guards against overflow we never
+    meet and made the detection kernel 4x slower."""
+    return math.sqrt(x * x + y * y)
 PARALLEL_MIN_ENVS = 8  # batches with fewer environments run the serial twin
 
 

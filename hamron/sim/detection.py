@@ -45,6 +45,7 @@ def _detect_env(
     H = human_pos.shape[1]
     half_fov = 0.5 * fov
     full_circle = fov >= 2.0 * math.pi - 1e-9
+    range2 = det_range * det_range  # squared comparisons: no square roots in the inner loop
     for i in range(R):
         nodes_out[e, i, :, :] = 0.0
         mask_out[e, i, :] = False
@@ -80,10 +81,11 @@ def _detect_env(
                 qx, qy, rj = human_pos[e, h, 0], human_pos[e, h, 1], human_radius[e, h]
                 kind = 2
                 # Intrusion is ground truth (every human, whatever the sensor sees).
-                if math.hypot(qx - px, qy - py) - ri - rj < intrusion_distance:
+                reach = ri + rj + intrusion_distance
+                if (qx - px) ** 2 + (qy - py) ** 2 < reach * reach:
                     intrusion_out[e, i] = True
             dx, dy = qx - px, qy - py
-            visible = ok and math.hypot(dx, dy) <= det_range
+            visible = ok and dx * dx + dy * dy <= range2
             if visible and not full_circle:
                 bearing = math.atan2(-s * dx + c * dy, c * dx + s * dy)
                 visible = abs(bearing) <= half_fov
@@ -95,6 +97,7 @@ def _detect_env(
                 mask_out[e, i, n] = True
                 nodes_out[e, i, n, kind] = 1.0
                 nodes_out[e, i, n, NODE_RADIUS] = rj
+                contact2 = (ri + rj) * (ri + rj)
                 for k in range(horizon + 1):
                     wx = dx + wvx * k * dt
                     wy = dy + wvy * k * dt
@@ -104,7 +107,7 @@ def _detect_env(
                     nodes_out[e, i, n, NODE_TRAJ_START + 2 * k + 1] = ly
                     # r_pred: the robot (at the frame origin) inside j's k-th predicted
                     # position; the nearest such k gives the strongest penalty r_c / 2^k.
-                    if k >= 1 and math.hypot(lx, ly) < ri + rj:
+                    if k >= 1 and lx * lx + ly * ly < contact2:
                         pen = r_collision / (2.0**k)
                         if pen < best:
                             best = pen

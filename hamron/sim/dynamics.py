@@ -12,7 +12,7 @@ import math
 import numba as nb
 
 from hamron.sim.collision import circle_toi
-
+from hamron.sim.collision import norm as _norm
 from hamron.sim.state import (
     COLLISION_HUMAN,
     COLLISION_OBSTACLE,
@@ -34,7 +34,7 @@ def dispatch(serial, parallel, num_envs: int, *args) -> None:
 def _velocity_env(e, act, yaw, speed, active, out_v):
     for i in range(act.shape[1]):
         ax, ay = act[e, i, 0], act[e, i, 1]
-        n = math.hypot(ax, ay)
+        n = _norm(ax, ay)
         scale = 0.0
         if active[e, i]:
             scale = 1.0 if n <= speed[e, i] else speed[e, i] / n
@@ -97,11 +97,11 @@ def _advance_env(e, v, toi, hit, n_obst, n_hum, n_circ, dt, max_steps, pos, vel,
                 outcome[e, i] = COLLISION_WALL
         pos[e, i, 0] += frac * dx
         pos[e, i, 1] += frac * dy
-        ep_length[e, i] += frac * math.hypot(dx, dy)
+        ep_length[e, i] += frac * _norm(dx, dy)
         vel[e, i, 0], vel[e, i, 1] = v[e, i, 0], v[e, i, 1]
         if dx * dx + dy * dy > 1e-12:  # yaw follows the velocity
             yaw[e, i] = math.atan2(dy, dx)
-        d = math.hypot(goal[e, i, 0] - pos[e, i, 0], goal[e, i, 1] - pos[e, i, 1])
+        d = _norm(goal[e, i, 0] - pos[e, i, 0], goal[e, i, 1] - pos[e, i, 1])
         if not (success[e, i] or collided[e, i]):
             potential[e, i] = goal_dist[e, i] - d  # eq. 3: progress towards the goal
             if t[e] >= max_steps:
@@ -144,7 +144,7 @@ def intrinsic_state(pos, vel, yaw, goal, radius, speed, out):
             vx, vy = vel[e, i, 0], vel[e, i, 1]
             out[e, i, 0] = c * gx + s * gy
             out[e, i, 1] = -s * gx + c * gy
-            out[e, i, 2] = math.hypot(gx, gy)
+            out[e, i, 2] = _norm(gx, gy)
             out[e, i, 3] = c * vx + s * vy
             out[e, i, 4] = -s * vx + c * vy
             out[e, i, 5] = pos[e, i, 0]

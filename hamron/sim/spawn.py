@@ -12,6 +12,8 @@ import math
 
 import numba as nb
 
+from hamron.sim.collision import norm as _norm
+
 
 @nb.njit(cache=True)
 def _segment_distance(px, py, seg):
@@ -20,13 +22,13 @@ def _segment_distance(px, py, seg):
     L = ux * ux + uy * uy
     t = 0.0 if L <= 0.0 else ((px - ax) * ux + (py - ay) * uy) / L
     t = min(1.0, max(0.0, t))
-    return math.hypot(px - ax - t * ux, py - ay - t * uy)
+    return _norm(px - ax - t * ux, py - ay - t * uy)
 
 
 @nb.njit(cache=True)
 def _clear_of_static(px, py, r, margin, obstacles, walls):
     for o in range(obstacles.shape[0]):
-        if math.hypot(px - obstacles[o, 0], py - obstacles[o, 1]) < obstacles[o, 2] + r + margin:
+        if _norm(px - obstacles[o, 0], py - obstacles[o, 1]) < obstacles[o, 2] + r + margin:
             return False
     for w in range(walls.shape[0]):
         if _segment_distance(px, py, walls[w]) < r + margin:
@@ -54,7 +56,7 @@ def spawn_robots(rng, envs, robots, pos, goal, radius, placed, human_pos, human_
         for _ in range(tries):
             sx, sy = rng.uniform(-lim, lim), rng.uniform(-lim, lim)
             gx, gy = rng.uniform(-lim, lim), rng.uniform(-lim, lim)
-            if math.hypot(gx - sx, gy - sy) < min_goal_distance:
+            if _norm(gx - sx, gy - sy) < min_goal_distance:
                 continue
             if not _clear_of_static(sx, sy, r, margin, obstacles[e], walls[e]):
                 continue
@@ -62,7 +64,7 @@ def spawn_robots(rng, envs, robots, pos, goal, radius, placed, human_pos, human_
                 continue
             ok = True
             for h in range(human_pos.shape[1]):
-                d = math.hypot(sx - human_pos[e, h, 0], sy - human_pos[e, h, 1])
+                d = _norm(sx - human_pos[e, h, 0], sy - human_pos[e, h, 1])
                 if d < human_radius[e, h] + r + margin + human_margin:
                     ok = False
                     break
@@ -71,9 +73,9 @@ def spawn_robots(rng, envs, robots, pos, goal, radius, placed, human_pos, human_
                     break
                 if j == k or not placed[e, j]:
                     continue
-                if math.hypot(sx - pos[e, j, 0], sy - pos[e, j, 1]) < radius[e, j] + r + margin:
+                if _norm(sx - pos[e, j, 0], sy - pos[e, j, 1]) < radius[e, j] + r + margin:
                     ok = False
-                if math.hypot(gx - goal[e, j, 0], gy - goal[e, j, 1]) < radius[e, j] + r + margin:
+                if _norm(gx - goal[e, j, 0], gy - goal[e, j, 1]) < radius[e, j] + r + margin:
                     ok = False
             if ok:
                 pos[e, k, 0], pos[e, k, 1] = sx, sy
@@ -104,7 +106,7 @@ def refresh_human_goals(rng, mode, n_fixed, pos, goal, start, speed, radius, obs
             if speed[e, h] <= 0.0:
                 continue
             px, py = pos[e, h, 0], pos[e, h, 1]
-            if math.hypot(px - goal[e, h, 0], py - goal[e, h, 1]) >= tolerance:
+            if _norm(px - goal[e, h, 0], py - goal[e, h, 1]) >= tolerance:
                 continue
             old_x, old_y = goal[e, h, 0], goal[e, h, 1]
             nx, ny = start[e, h, 0], start[e, h, 1]

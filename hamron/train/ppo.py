@@ -17,6 +17,7 @@ update, so every action is re-evaluated under the very sparse graph that produce
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import signal
 import time
@@ -62,6 +63,11 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, next_v
         last = delta + gamma * lam * nonterminal * last
         adv[t] = last
     return adv, adv + values
+
+
+def masked_mean(x: torch.Tensor, w: torch.Tensor, wsum: torch.Tensor) -> torch.Tensor:
+    """Mean of x over the samples with weight w (agents in the world)."""
+    return (x * w).sum() / wsum
 
 
 def clip_to_speed(action: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -262,9 +268,7 @@ class Trainer:
                 dist = torch.distributions.Normal(mean, log_std.exp())
                 newlogp = dist.log_prob(d["actions"]).sum(-1)
                 entropy = dist.entropy().sum(-1)
-                w = d["valid"]
-                wsum = w.sum().clamp_min(1.0)
-                wmean = lambda x: (x * w).sum() / wsum  # noqa: E731
+                wmean = functools.partial(masked_mean, w=d["valid"], wsum=d["valid"].sum().clamp_min(1.0))
                 logratio = newlogp - d["logprobs"]
                 ratio = logratio.exp()
                 a = d["adv"]
