@@ -84,3 +84,28 @@ def test_bad_checkpoints_say_why(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a readable"):
         read_checkpoint(tmp_path / "junk.pt")
+
+
+def test_recording_holds_the_scalars_the_trainer_computed(tmp_path):
+    from hamron.train.recorder import TrainRecorder, entity_paths, read_scalars
+
+    logged = []
+
+    class Spy(TrainRecorder):
+        def log_scalars(self, step, scalars):
+            logged.append((step, dict(scalars)))
+            super().log_scalars(step, scalars)
+
+    rec = Spy(tmp_path / "train.rrd", "rec-test", resume=False)
+    t = Trainer(tiny_config(eval_every=2), tmp_path / "r", scenario=tiny_scenario(), recorder=rec)
+    t.train(progress=False)
+    rec.close()
+    back = read_scalars(tmp_path / "train.rrd")
+    assert len(logged) == t.update == 4
+    for name in ("charts/SPS", "losses/policy_loss", "losses/approx_kl", "reward/potential", "charts/learning_rate"):
+        expect = [(s, v[name]) for s, v in logged]
+        got = back[name]
+        assert [s for s, _ in got] == [s for s, _ in expect]
+        np.testing.assert_allclose([v for _, v in got], [v for _, v in expect], rtol=1e-6)
+    paths = entity_paths(tmp_path / "train.rrd")
+    assert any(p.startswith("/eval/step_") or p.startswith("eval/step_") for p in paths)  # world frames drawn
