@@ -61,7 +61,7 @@ def mean_interval(x: np.ndarray) -> Metric:
     m = float(np.mean(x))
     if n == 1:
         return Metric(m, math.nan, math.nan, 1)
-    from scipy.stats import t as student_t  # scipy arrives with shapely/matplotlib users; lazy
+    from scipy.stats import t as student_t  # imported lazily: only summaries need it
 
     half = float(student_t.ppf(0.975, n - 1) * np.std(x, ddof=1) / math.sqrt(n))
     return Metric(m, m - half, m + half, n)

@@ -1,0 +1,81 @@
+"""Small geometry helpers for the scene: unit meshes, yaw quaternions, robot-frame transforms and
+the ground intersection of a click ray. Pure numpy, no viser."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def unit_cylinder(segments: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """A closed cylinder of radius 1 and height 1, axis +Z, base at z = 0: (vertices [V, 3], faces [F, 3])."""
+    a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    ring = np.stack([np.cos(a), np.sin(a)], 1)  # [S, 2]
+    bottom = np.concatenate([ring, np.zeros((segments, 1))], 1)
+    top = np.concatenate([ring, np.ones((segments, 1))], 1)
+    verts = np.concatenate([bottom, top, [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]]).astype(np.float32)
+    s = segments
+    cb, ct = 2 * s, 2 * s + 1  # centre of the bottom and top caps
+    faces = []
+    for k in range(s):
+        k1 = (k + 1) % s
+        faces += [(k, k1, s + k1), (k, s + k1, s + k)]  # side (outward, counter-clockwise)
+        faces += [(cb, k1, k), (ct, s + k, s + k1)]  # caps
+    return verts, np.asarray(faces, dtype=np.uint32)
+
+
+def unit_box() -> tuple[np.ndarray, np.ndarray]:
+    """An axis-aligned box of side 1 centred on the origin: (vertices [8, 3], faces [12, 3])."""
+    v = np.array([[x, y, z] for z in (-0.5, 0.5) for y in (-0.5, 0.5) for x in (-0.5, 0.5)], dtype=np.float32)
+    f = [
+        (0, 2, 1), (1, 2, 3),  # bottom (z-)
+        (4, 5, 6), (5, 7, 6),  # top (z+)
+        (0, 1, 4), (1, 5, 4),  # y-
+        (2, 6, 3), (3, 6, 7),  # y+
+        (0, 4, 2), (2, 4, 6),  # x-
+        (1, 3, 5), (3, 7, 5),  # x+
+    ]  # fmt: skip
+    return v, np.asarray(f, dtype=np.uint32)
+
+
+def yaw_wxyz(yaw: np.ndarray) -> np.ndarray:
+    """Quaternions (w, x, y, z) of rotations by ``yaw [N]`` about +Z: [N, 4] float32."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    q = np.zeros((*yaw.shape, 4), dtype=np.float32)
+    q[..., 0] = np.cos(yaw / 2)
+    q[..., 3] = np.sin(yaw / 2)
+    return q
+
+
+def robot_to_world(points: np.ndarray, pos: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Robot-frame points ``[R, ..., 2]`` to the world frame, for robots at ``pos [R, 2]`` with ``yaw [R]``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    extra = (1,) * (points.ndim - 2)
+    c, s = c.reshape(-1, *extra), s.reshape(-1, *extra)
+    px, py = points[..., 0], points[..., 1]
+    out = np.empty(points.shape, dtype=np.float64)
+    out[..., 0] = pos[:, 0].reshape(-1, *extra) + c * px - s * py
+    out[..., 1] = pos[:, 1].reshape(-1, *extra) + s * px + c * py
+    return out
+
+
+def ground_point(ray_origin, ray_direction) -> tuple[float, float] | None:
+    """Where a click ray meets the ground plane z = 0, or None when it points away from it."""
+    o = np.asarray(ray_origin, dtype=np.float64)
+    d = np.asarray(ray_direction, dtype=np.float64)
+    if abs(d[2]) < 1e-9:
+        return None
+    t = -o[2] / d[2]
+    if t < 0:
+        return None
+    p = o + t * d
+    return float(p[0]), float(p[1])
+
+
+def segments_xy(a: np.ndarray, b: np.ndarray, z: float | np.ndarray) -> np.ndarray:
+    """Line segments from ``a [..., 2]`` to ``b [..., 2]`` at height z, flattened to viser's [M, 2, 3]."""
+    a = np.asarray(a, dtype=np.float32).reshape(-1, 2)
+    b = np.asarray(b, dtype=np.float32).reshape(-1, 2)
+    out = np.empty((len(a), 2, 3), dtype=np.float32)
+    out[:, 0, :2], out[:, 1, :2] = a, b
+    out[:, :, 2] = np.asarray(z, dtype=np.float32).reshape(-1, 1) if np.ndim(z) else z
+    return out

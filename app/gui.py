@@ -1,0 +1,490 @@
+"""The viser GUI: playback controls, policies, overlays, live metrics, the editor tools and
+scenario files. Every callback goes through the sandbox's methods, which take its lock.
+
+Values that the server assigns to GUI inputs (to mirror the sandbox) call the inputs' update
+callbacks synchronously with ``event.client is None``; the callbacks ignore those.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import viser
+
+from hamron.sim.scenario import ScenarioError, check_name, load_scenario, save_scenario
+from hamron.sim.simulator import REWARD_TERMS
+
+from . import editor
+from .editor import EditError, EntityRef
+from .geometry import ground_point
+from .sandbox import STATUS_TEXT, Sandbox, WorldSnapshot
+from .scene import SceneView
+
+TOOLS = {
+    "none": "Off (orbit and pan the view)",
+    "obstacle": "Add obstacle: click on the ground",
+    "wall": "Add wall: click its two ends",
+    "human": "Add human: click its start, then its goal",
+    "robot": "Add robot: click its start, then its goal",
+    "select": "Select: click an entity or a goal, drag it with the gizmo",
+}
+TWO_CLICK = ("wall", "human", "robot")
+
+Report = Callable[[str, str, Any], None]  # (level 'info' | 'error', text, client or None)
+
+
+class EditorTools:
+    """The editor's click tools. ``click(x, y)`` is the whole logic; ``on_click(event)`` adapts a
+    viser :class:`~viser.SceneClickEvent` (ray intersected with the ground z = 0)."""
+
+    def __init__(self, sandbox: Sandbox, server: viser.ViserServer | None = None, report: Report | None = None):
+        self.sb = sandbox
+        self.server = server
+        self.report: Report = report or (lambda level, text, client: None)
+        self.tool = "none"
+        self.radius = 0.4
+        self.pending: tuple[float, float] | None = None
+        self.selected: EntityRef | None = None
+        self._marker = None
+        self._gizmo = None
+        self.last_message = ""
+
+    # ------------------------------------------------------------------ tools
+    def set_tool(self, tool: str) -> None:
+        if tool not in TOOLS:
+            raise ValueError(f"unknown tool {tool!r}; tools: {', '.join(TOOLS)}")
+        self.tool = tool
+        self.pending = None
+        if tool != "select":
+            self._select(None)
+        if tool != "none":
+            self.sb.begin_editing()
+        self._show_marker()
+        self._say("info", TOOLS[tool], None)
+
+    def on_click(self, event) -> None:
+        p = ground_point(event.ray_origin, event.ray_direction)
+        if p is None:
+            return
+        self.click(p[0], p[1], getattr(event, "client", None))
+
+    def click(self, x: float, y: float, client=None) -> bool:
+        """Apply the current tool at ground point (x, y). Returns True when the world changed."""
+        tool = self.tool
+        if tool == "none":
+            return False
+        try:
+            if tool == "obstacle":
+                self.sb.edit(lambda sc: editor.add_obstacle(sc, x, y, self.radius))
+                self._say("info", f"obstacle added at ({x:.2f}, {y:.2f}), radius {self.radius:.2f} m", client)
+                return True
+            if tool in TWO_CLICK:
+                if self.pending is None:
+                    self._check_first(tool, (x, y))
+                    self.pending = (x, y)
+                    self._show_marker()
+                    second = "the other end" if tool == "wall" else "the goal"
+                    self._say("info", f"{tool}: first point ({x:.2f}, {y:.2f}); now click {second}", client)
+                    return False
+                a, self.pending = self.pending, None
+                self._show_marker()
+                op = {"wall": editor.add_wall, "human": editor.add_human, "robot": editor.add_robot}[tool]
+                self.sb.edit(lambda sc: op(sc, a, (x, y)))
+                self._say("info", f"{tool} added: ({a[0]:.2f}, {a[1]:.2f}) -> ({x:.2f}, {y:.2f})", client)
+                return True
+            if tool == "select":
+                ref = editor.pick(self.sb.editable_scenario(), (x, y))
+                self._select(ref)
+                self._say("info", "nothing there" if ref is None else f"selected {ref[0]} {ref[1]}", client)
+                if ref is not None and ref[0] in ("robot", "robot_goal"):
+                    self.sb.select(ref[1])
+                return False
+        except EditError as e:
+            self.pending = None
+            self._show_marker()
+            self._say("error", str(e), client)
+        return False
+
+    def _check_first(self, tool: str, p) -> None:
+        """Refuse an impossible first click at once (outside the arena, inside an obstacle)."""
+        sc = self.sb.editable_scenario()
+        half = sc.arena_size / 2
+        if abs(p[0]) > half or abs(p[1]) > half:
+            raise EditError(f"{tool} refused: ({p[0]:.2f}, {p[1]:.2f}) is outside the arena")
+        if tool != "wall":
+            r = sc.sim.human.radius if tool == "human" else sc.sim.robot.radius
+            for j, o in enumerate(sc.obstacles.fixed):
+                if math.dist(p, (o.x, o.y)) < o.radius + r:
+                    raise EditError(f"{tool} refused: ({p[0]:.2f}, {p[1]:.2f}) is inside obstacles.fixed[{j}]")
+
+    def on_gizmo(self, event) -> None:
+        """The transform gizmo moved: apply the move once, when the drag ends."""
+        if getattr(event, "phase", "end") != "end":
+            return
+        p = event.target.position
+        self.move_selected(float(p[0]), float(p[1]), getattr(event, "client", None))
+
+    def delete_selected(self, client=None) -> bool:
+        if self.selected is None:
+            self._say("error", "nothing selected (use the Select tool first)", client)
+            return False
+        ref = self.selected
+        try:
+            self.sb.edit(lambda sc: editor.delete(sc, ref))
+        except EditError as e:
+            self._say("error", str(e), client)
+            return False
+        self._select(None)
+        self._say("info", f"deleted {ref[0]} {ref[1]}", client)
+        return True
+
+    def move_selected(self, x: float, y: float, client=None) -> bool:
+        ref = self.selected
+        if ref is None:
+            return False
+        try:
+            self.sb.edit(lambda sc: editor.move(sc, ref, (x, y)))
+        except EditError as e:
+            self._say("error", str(e), client)
+            self._select(ref)  # the gizmo goes back to where the entity is
+            return False
+        self._select(ref)
+        self._say("info", f"moved {ref[0]} {ref[1]} to ({x:.2f}, {y:.2f})", client)
+        return True
+
+    def clear(self, client=None) -> None:
+        self.sb.edit(editor.clear)
+        self._select(None)
+        self._say("info", "cleared: obstacles, walls and humans removed, robot 0 kept", client)
+
+    def randomise(self, seed: int | None = None, client=None) -> None:
+        try:
+            self.sb.randomise(seed)
+        except EditError as e:
+            self._say("error", str(e), client)
+            return
+        self._select(None)
+        self._say("info", "randomised from the scenario's generation parameters", client)
+
+    def layout_changed(self) -> None:
+        """The world was replaced (load, reset of another scenario): drop a stale selection."""
+        if self.selected is not None:
+            try:
+                editor.entity_point(self.sb.editable_scenario(), self.selected)
+            except EditError:
+                self._select(None)
+
+    # --------------------------------------------------------------- visuals
+    def _say(self, level: str, text: str, client) -> None:
+        self.last_message = text
+        self.report(level, text, client)
+
+    def _show_marker(self) -> None:
+        if self.server is None:
+            return
+        if self.pending is None:
+            if self._marker is not None:
+                self._marker.visible = False
+            return
+        pos = (self.pending[0], self.pending[1], 0.05)
+        if self._marker is None:
+            self._marker = self.server.scene.add_icosphere("/editor/pending", radius=0.12, color=(20, 160, 20), position=pos)
+        self._marker.position = pos
+        self._marker.visible = True
+
+    def _select(self, ref: EntityRef | None) -> None:
+        self.selected = ref
+        if self.server is None:
+            return
+        if ref is None:
+            if self._gizmo is not None:
+                self._gizmo.remove()
+                self._gizmo = None
+            return
+        x, y = editor.entity_point(self.sb.editable_scenario(), ref)
+        if self._gizmo is None:
+            g = self.server.scene.add_transform_controls(
+                "/editor/gizmo", scale=0.9, active_axes=(True, True, False), disable_rotations=True,
+                depth_test=False, position=(x, y, 0.6),
+            )  # fmt: skip
+
+            g.on_update(self.on_gizmo)
+            self._gizmo = g
+        else:
+            self._gizmo.position = (x, y, 0.6)
+
+
+class SandboxGui:
+    """Builds the GUI panel and keeps it in step with the sandbox."""
+
+    def __init__(self, server: viser.ViserServer, sandbox: Sandbox, scene: SceneView):
+        self.server, self.sb, self.scene = server, sandbox, scene
+        self.tools = EditorTools(sandbox, server, self._report)
+        self._layout = None
+        gui = server.gui
+        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
+        gui.main_panel.dock_right()  # the scene keeps the rest of the window
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Run", viser.Icon.PLAYER_PLAY):
+            self._run_tab(gui)
+        with tabs.add_tab("Overlays", viser.Icon.LAYERS_INTERSECT):
+            self._overlay_tab(gui)
+        with tabs.add_tab("Editor", viser.Icon.PENCIL):
+            self._editor_tab(gui)
+        with tabs.add_tab("Scenario", viser.Icon.FILE):
+            self._scenario_tab(gui)
+        server.scene.on_click()(self.tools.on_click)
+
+    # --------------------------------------------------------------------- tabs
+    def _run_tab(self, gui) -> None:
+        sb = self.sb
+        self.status_md = gui.add_markdown("")
+        b_play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, color="green")
+        b_pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+        b_step = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
+        b_reset = gui.add_button("Reset", icon=viser.Icon.REFRESH)
+        b_play.on_click(lambda e: self._guard(lambda c: sb.play(), e.client))
+        b_pause.on_click(lambda _: sb.pause())
+        b_step.on_click(lambda _: sb.step())
+        self.speed = gui.add_slider("Speed (x real time)", min=0.25, max=8.0, step=0.25, initial_value=sb.speed)
+        self.seed = gui.add_number("Seed", initial_value=sb.seed, step=1)
+        self.loop = gui.add_checkbox("Loop episodes", initial_value=sb.loop)
+        b_reset.on_click(lambda e: self._guard(lambda c: sb.reset(int(self.seed.value)), e.client))
+
+        @self.speed.on_update
+        def _(e) -> None:
+            if e.client is not None:
+                sb.set_speed(self.speed.value)
+
+        @self.loop.on_update
+        def _(e) -> None:
+            if e.client is not None:
+                with sb.lock:
+                    sb.loop = bool(self.loop.value)
+
+        self.robot = gui.add_dropdown("Robot", options=["0"], initial_value="0")
+
+        @self.robot.on_update
+        def _(e) -> None:
+            if e.client is not None:
+                sb.select(int(self.robot.value))
+
+        names = self.sb.catalog.policy_names()
+        self.policy = gui.add_dropdown("Policy", options=names, initial_value=sb.policy_specs[0] if sb.policy_specs[0] in names else names[0])
+        self.apply_to = gui.add_dropdown("Apply to", options=["all robots", "selected robot"], initial_value="all robots")
+        b_apply = gui.add_button("Apply policy", icon=viser.Icon.ROBOT)
+
+        @b_apply.on_click
+        def _(e) -> None:
+            robot = None if self.apply_to.value == "all robots" else sb.selected
+            try:
+                name = sb.set_policy(robot, self.policy.value)
+            except (KeyError, ValueError, IndexError) as err:
+                self._report("error", f"policy refused: {err}", e.client)
+                return
+            who = "every robot" if robot is None else f"robot {robot}"
+            self._report("info", f"{who} now runs {name}", e.client)
+
+        self.metrics_md = gui.add_markdown("")
+        x = np.arange(2, dtype=np.float64)
+        z = np.zeros(2)
+        colors = ("#d62728", "#2ca02c", "#1f77b4", "#9467bd")
+        self.plot = gui.add_uplot(
+            (x, z, z, z, z),
+            ({"label": "t"}, *({"label": k.split("/")[1], "stroke": c, "width": 1.5} for k, c in zip(REWARD_TERMS, colors, strict=True))),
+            title="Reward terms (selected robot)", aspect=1.6,
+        )  # fmt: skip
+
+    def _overlay_tab(self, gui) -> None:
+        ov = self.scene.overlays
+        labels = {
+            "lidar": "LiDAR rays", "lidar_hits": "LiDAR as hit points", "fov1": "FoV1 wedge (LiDAR)",
+            "fov2": "FoV2 range (detector)", "predictions": "Predicted trajectories",
+            "attention": "Gumbel-attention edges", "hide_dropped": "Hide dropped edges", "trails": "Trails",
+            "goals": "Goals", "labels": "Robot labels", "all_robots": "Overlays for all robots",
+        }  # fmt: skip
+        self.overlay_boxes = {}
+        for key, label in labels.items():
+            box = gui.add_checkbox(label, initial_value=getattr(ov, key))
+
+            def cb(e, key=key, box=box) -> None:
+                with self.sb.lock:
+                    setattr(ov, key, bool(box.value))
+                    self.scene.redraw()
+
+            box.on_update(cb)
+            self.overlay_boxes[key] = box
+        gui.add_markdown(
+            "Edges go from each robot to the humans and robots its interaction filter **keeps**; "
+            "thicker and redder = more attention. Drawn only for robots that run a HAMRON checkpoint."
+        )
+
+    def _editor_tab(self, gui) -> None:
+        t = self.tools
+        self.tool_md = gui.add_markdown(f"Tool: **{TOOLS['none']}**")
+        buttons = {
+            "obstacle": ("Add obstacle", viser.Icon.CIRCLE_PLUS),
+            "wall": ("Add wall", viser.Icon.LINE),
+            "human": ("Add human", viser.Icon.USER_PLUS),
+            "robot": ("Add robot", viser.Icon.ROBOT),
+            "select": ("Select / drag", viser.Icon.POINTER),
+            "none": ("Stop editing", viser.Icon.HAND_STOP),
+        }
+        for tool, (label, icon) in buttons.items():
+            b = gui.add_button(label, icon=icon)
+            b.on_click(lambda e, tool=tool: self._set_tool(tool, e.client))
+        self.radius = gui.add_slider("Obstacle radius (m)", min=0.1, max=1.5, step=0.05, initial_value=t.radius)
+
+        @self.radius.on_update
+        def _(e) -> None:
+            t.radius = float(self.radius.value)
+
+        gui.add_button("Delete selected", icon=viser.Icon.TRASH, color="red").on_click(lambda e: t.delete_selected(e.client))
+        gui.add_button("Clear", icon=viser.Icon.ERASER).on_click(lambda e: self._guard(t.clear, e.client))
+        gui.add_button("Randomise", icon=viser.Icon.DICE).on_click(lambda e: t.randomise(None, client=e.client))
+        self.editor_md = gui.add_markdown("Editing turns a random scenario into its current draw (fixed entities).")
+
+    def _scenario_tab(self, gui) -> None:
+        sb = self.sb
+        self.name = gui.add_text("Name", initial_value=sb.scenario.name)
+        b_save = gui.add_button("Save as", icon=viser.Icon.DEVICE_FLOPPY)
+        self.load_dd = gui.add_dropdown("Scenario", options=sb.catalog.scenario_names() or ["(none)"], initial_value=sb.scenario.name if sb.scenario.name in sb.catalog.scenario_names() else (sb.catalog.scenario_names() or ["(none)"])[0])
+        b_load = gui.add_button("Load", icon=viser.Icon.FOLDER_OPEN)
+        self.file_md = gui.add_markdown("")
+
+        @b_save.on_click
+        def _(e) -> None:
+            self._save(self.name.value, e.client, confirmed=False)
+
+        @b_load.on_click
+        def _(e) -> None:
+            name = self.load_dd.value
+            try:
+                sc = load_scenario(name, sb.catalog.scenario_dir)
+                sb.load(sc)
+            except (ScenarioError, EditError) as err:
+                self._report("error", f"load refused: {err}", e.client)
+                return
+            self.name.value = sc.name
+            self._report("info", f"loaded {name}", e.client)
+
+    # ----------------------------------------------------------------- actions
+    def _guard(self, fn, client) -> None:
+        try:
+            fn(client)
+        except EditError as e:
+            self._report("error", str(e), client)
+
+    def _set_tool(self, tool: str, client) -> None:
+        try:
+            self.tools.set_tool(tool)
+        except EditError as e:
+            self._report("error", str(e), client)
+        self.tool_md.content = f"Tool: **{TOOLS[self.tools.tool]}**"
+
+    def _save(self, name: str, client, confirmed: bool) -> None:
+        sb = self.sb
+        try:
+            check_name(name)
+        except ScenarioError as e:
+            self._report("error", str(e), client)
+            return
+        exists = sb.catalog.scenario_path(name).exists()
+        if exists and not confirmed and client is not None:
+            shipped = name in sb.catalog.shipped
+            with client.gui.add_modal("Overwrite?") as modal:
+                what = "a scenario shipped with hamron" if shipped else "an existing scenario"
+                client.gui.add_markdown(f"`{name}` is {what}. Overwrite it?")
+                yes = client.gui.add_button("Overwrite", color="red")
+                no = client.gui.add_button("Cancel")
+
+                @yes.on_click
+                def _(_e) -> None:
+                    modal.close()
+                    self._save(name, client, confirmed=True)
+
+                no.on_click(lambda _e: modal.close())
+            return
+        if exists and not confirmed:
+            self._report("error", f"{name} exists; confirm to overwrite", client)
+            return
+        with sb.lock:
+            sc = sb.scenario.model_copy(update={"name": name})
+            path = save_scenario(sc, sb.catalog.scenario_dir, name)
+        names = sb.catalog.scenario_names()
+        self.load_dd.options = names
+        self.load_dd.value = name
+        self._report("info", f"saved {path.name}", client)
+
+    def _report(self, level: str, text: str, client) -> None:
+        mark = "**Refused.** " if level == "error" else ""
+        md = f"{mark}{text}"
+        self.editor_md.content = md
+        self.file_md.content = md
+        targets = [client] if client is not None else list(self.server.get_clients().values())
+        for c in targets:
+            try:
+                c.add_notification("Refused" if level == "error" else "Sandbox", text, auto_close_seconds=6.0 if level == "error" else 3.0, color="red" if level == "error" else "blue", with_close_button=True)
+            except Exception:  # a client that just left
+                pass
+
+    # ------------------------------------------------------------- live values
+    def refresh(self, s: WorldSnapshot) -> None:
+        """Mirror the sandbox into the GUI (a sandbox listener; runs with its lock held)."""
+        sb = self.sb
+        if s.layout != self._layout:
+            self._layout = s.layout
+            opts = [str(i) for i in range(len(s.robot_pos))]
+            self.robot.options = opts
+            self.tools.layout_changed()
+        if self.robot.value != str(s.selected):
+            self.robot.value = str(s.selected)
+        if int(self.seed.value) != sb.seed:
+            self.seed.value = sb.seed
+        if len(set(s.policies)) == 1 and self.policy.value != s.policies[0] and s.policies[0] in self.policy.options:
+            self.policy.value = s.policies[0]
+        m = sb.metrics()
+        state = "playing" if s.playing else ("episode over" if s.episode_over else "paused")
+        self.status_md.content = (
+            f"**{s.scenario.name}** · episode {s.episode} · {state}  \n"
+            f"t = {m['time_s']:.2f} s ({m['t']}/{m['max_steps']}) · {m['tick_rate']:.1f} ticks/s"
+        )
+        rows = ["| robot | status | policy |", "|---|---|---|"]
+        for i in range(len(s.robot_pos)):
+            mark = " ◀" if i == s.selected else ""
+            rows.append(f"| R{i}{mark} | {STATUS_TEXT[int(s.status[i])]} | {s.policies[i]} |")
+        tot = m["total"]
+        self.metrics_md.content = (
+            f"This episode: {m['running']} running, {m['arrived']} arrived, {m['collided']} collided, "
+            f"{m['timed_out']} timed out; intrusion ratio {100 * m['episode_intrusion_ratio']:.1f}%  \n"
+            f"All episodes ({tot['robot_episodes']} robot-episodes): {tot['successes']} successes, "
+            f"{tot['collisions']} collisions, {tot['timeouts']} timeouts; intrusion ratio "
+            f"{100 * tot['intrusion_ratio']:.1f}%\n\n" + "\n".join(rows)
+        )
+        terms = sb.terms[:, s.selected] if len(sb.terms) else np.zeros((0, len(REWARD_TERMS)))
+        if len(terms) >= 2:
+            x = np.arange(1, len(terms) + 1, dtype=np.float64)
+            self.plot.data = (x, *(terms[:, k].astype(np.float64) for k in range(terms.shape[1])))
+        elif s.t == 0:
+            z = np.zeros(2)
+            self.plot.data = (np.arange(2, dtype=np.float64), z, z, z, z)
+
+    def refresh_lists(self) -> None:
+        """Pick up checkpoints and scenario files that appeared (the tick thread calls this)."""
+        names = self.sb.catalog.policy_names()
+        if list(self.policy.options) != names:
+            self.policy.options = names
+        files = self.sb.catalog.scenario_names() or ["(none)"]
+        if list(self.load_dd.options) != files:
+            self.load_dd.options = files
+
+
+def notify_all(server: viser.ViserServer, title: str, body: str, color: str = "blue") -> None:
+    for c in server.get_clients().values():
+        c.add_notification(title, body, auto_close_seconds=5.0, color=color)
+
+
+__all__ = ["EditorTools", "SandboxGui", "TOOLS", "notify_all"]

@@ -1,0 +1,424 @@
+"""The viser scene: the world and the overlays, drawn from :class:`~.sandbox.WorldSnapshot` values.
+
+:meth:`SceneView.update` is the only entry point: it (re)builds the nodes when the world's layout
+changes (another scenario, a different number of entities) and otherwise only assigns new arrays
+to the existing handles (``handle.batched_positions = ...``, ``handle.points = ...``) inside one
+``server.atomic()`` block, so a client receives each frame whole. Bodies are instanced meshes
+(``add_batched_meshes_simple``): one node for all humans, one for all robots, one for all
+obstacles, one for all attention edges. Counts of the overlay nodes stay fixed within a layout
+and an overlay mode; slots with nothing to draw (an unseen node, a finished robot) are collapsed
+below the ground (zero-length segments, zero-scale instances).
+
+Colours follow the paper's Fig. 2: humans blue, the selected robot orange and, seen from it, the
+other robots pink; a finished robot is drawn faded where it finished, green if it arrived, red if
+it collided.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from hamron.sim.state import RUNNING, SUCCESS
+
+from .geometry import robot_to_world, unit_box, unit_cylinder, yaw_wxyz
+from .sandbox import COLLISIONS, TRAIL_LENGTH, WorldSnapshot
+
+ROBOT = (215, 70, 0)
+OTHER_ROBOT = (225, 60, 160)
+HUMAN = (35, 95, 200)
+OBSTACLE = (100, 100, 105)
+WALL = (70, 70, 70)
+GROUND = (238, 236, 230)
+ARRIVED = (89, 161, 79)
+COLLIDED = (225, 87, 89)
+TIMED_OUT = (160, 160, 160)
+RAY_HIT = (214, 39, 40)
+RAY_MISS = (250, 200, 150)
+FOV1 = (242, 142, 43)
+FOV2 = (90, 110, 200)
+EDGE_LOW = np.array([235, 165, 0], np.float64)  # weak attention: amber
+EDGE_HIGH = np.array([150, 0, 40], np.float64)  # strong attention: dark crimson
+EDGE_DROPPED = (150, 150, 150)
+
+CAMERA_FOV = math.radians(30.0)  # vertical field of view of the default camera
+HIDDEN_Z = -5.0  # unused slots are collapsed here, under the ground
+ROBOT_HEIGHT = 0.35
+HUMAN_HEIGHT = 0.6
+Z_LIDAR = 0.2
+Z_EDGE = 0.55
+Z_TRAIL = 0.03
+Z_PRED = 0.06
+EDGE_MIN_WIDTH, EDGE_MAX_WIDTH = 0.03, 0.14
+DROPPED_WIDTH, DROPPED_OPACITY = 0.015, 0.35
+FADED = 0.35
+
+
+@dataclass
+class Overlays:
+    """What the scene draws on top of the world (each one a GUI toggle)."""
+
+    lidar: bool = True
+    lidar_hits: bool = False  # draw the rays' hit points instead of the rays
+    fov1: bool = True
+    fov2: bool = False
+    predictions: bool = True
+    attention: bool = True
+    hide_dropped: bool = False  # hide the edges the interaction filter drops (else faint)
+    trails: bool = True
+    goals: bool = True
+    labels: bool = True
+    all_robots: bool = False  # overlays for every robot, else for the selected one
+
+
+class SceneView:
+    """Owns every scene node of the world and the overlays."""
+
+    def __init__(self, server: viser.ViserServer, overlays: Overlays | None = None):
+        self.server = server
+        self.scene = server.scene
+        self.overlays = overlays or Overlays()
+        self.layout: int | None = None
+        self.cyl = unit_cylinder(32)
+        self.box = unit_box()
+        self.h: dict[str, object] = {}
+        self.sig: dict[str, object] = {}  # what each node was built for (counts)
+        self.last: WorldSnapshot | None = None
+        self.edges: dict[str, np.ndarray] = {}
+        self._lidar_mode = self._fov_mode = self._pred_mode = None
+        self.scene.set_up_direction("+z")
+        self.scene.world_axes.visible = False
+
+    # ------------------------------------------------------------------- build
+    def _batched(self, name: str, mesh, n: int, color, **kw):
+        v, f = mesh
+        m = max(n, 1)  # an empty batch keeps one collapsed instance
+        pos = np.zeros((m, 3), np.float32)
+        pos[:, 2] = HIDDEN_Z if n == 0 else 0.0
+        return self.scene.add_batched_meshes_simple(
+            name, v, f, batched_wxyzs=np.tile([1.0, 0, 0, 0], (m, 1)).astype(np.float32),
+            batched_positions=pos, batched_scales=np.full((m, 3), 0.0 if n == 0 else 1.0, np.float32),
+            batched_colors=np.tile(np.asarray(color, np.uint8), (m, 1)), lod="off", **({"cast_shadow": False, "receive_shadow": False} | kw),
+        )  # fmt: skip
+
+    def _segments(self, name: str, n: int, color, thickness: float, **kw):
+        pts = np.zeros((max(n, 1), 2, 3), np.float32)
+        pts[..., 2] = HIDDEN_Z
+        cols = np.tile(np.asarray(color, np.uint8), (max(n, 1), 2, 1))
+        return self.scene.add_line_segments(name, pts, cols, thickness=thickness, thickness_units="screen", **kw)
+
+    def _ensure(self, key: str, sig, make) -> None:
+        """(Re)create the node(s) under ``key`` only when their signature (counts) changed."""
+        if self.sig.get(key) == sig:
+            return
+        old = self.h.pop(key, None)
+        for handle in old if isinstance(old, list) else [old] if old is not None else []:
+            handle.remove()
+        self.h[key] = make()
+        self.sig[key] = sig
+
+    def _build(self, s: WorldSnapshot) -> None:
+        """Make the nodes fit the world's counts; nodes whose counts did not change are kept."""
+        sc = s.scenario
+        R, H, O, W = len(s.robot_pos), len(s.human_pos), len(s.obstacles), len(s.walls)
+        N = s.mask.shape[1]
+        A, L = sc.arena_size, TRAIL_LENGTH
+        add = self.scene
+        self._ensure("ground", A, lambda: add.add_box(
+            "/world/ground", color=GROUND, dimensions=(A, A, 0.02), position=(0.0, 0.0, -0.011),
+            cast_shadow=False, receive_shadow=False))  # fmt: skip
+        self._ensure("grid", A, lambda: add.add_line_segments(
+            "/world/grid", _grid(A), (205, 205, 200), thickness=1.0, thickness_units="screen"))  # fmt: skip
+        self._ensure("walls", W, lambda: self._batched("/world/walls", self.box, W, WALL))
+        self._ensure("obstacles", O, lambda: self._batched("/world/obstacles", self.cyl, O, OBSTACLE))
+        self._ensure("humans", H, lambda: self._batched("/world/humans", self.cyl, H, HUMAN, opacity=1.0))
+        self._ensure("human_goals", H, lambda: self._batched("/world/human_goals", self.cyl, H, HUMAN, opacity=1.0))
+        self._ensure("robots", R, lambda: self._batched("/world/robots", self.cyl, R, ROBOT, opacity=1.0))
+        self._ensure("robot_goals", R, lambda: self._batched("/world/robot_goals", self.cyl, R, ROBOT, opacity=1.0))
+        self._ensure("goal_poles", R, lambda: self._batched("/world/goal_poles", self.cyl, R, ROBOT))
+        self._ensure("heading", R, lambda: self._segments("/world/robot_heading", R, (40, 40, 40), 3.0))
+        self._ensure("goal_lines", R, lambda: self._segments("/world/goal_lines", R, ROBOT, 1.0))
+        self._ensure("labels", R, lambda: [
+            add.add_label(f"/world/labels/r{i}", f"R{i}", position=(0, 0, HIDDEN_Z), font_screen_scale=0.8)
+            for i in range(R)])  # fmt: skip
+        self._ensure("trails", (R, H), lambda: self._segments("/overlay/trails", (L - 1) * (R + H), (200, 200, 200), 2.0))
+        self._ensure("edges", (R, N), lambda: self._batched(
+            "/overlay/attention", self.box, R * (N - 1), EDGE_DROPPED, opacity=1.0))  # fmt: skip
+        if self.sig.get("camera") != A:
+            # Top-down camera that fits the arena, orbit allowed; a narrow field of view keeps
+            # the perspective close to a plan view.
+            z = 1.12 * (A / 2 + 0.5) / math.tan(CAMERA_FOV / 2)
+            self.server.initial_camera.fov = CAMERA_FOV
+            self.server.initial_camera.position = (0.0, -0.01, z)
+            self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+            self.server.initial_camera.up = (0.0, 0.0, 1.0)
+            self.sig["camera"] = A
+        self.layout = s.layout
+
+    def _static(self, s: WorldSnapshot) -> None:
+        """Walls (they change only with the layout)."""
+        w = s.walls
+        if len(w):
+            a, b = w[:, :2], w[:, 2:]
+            d = b - a
+            length = np.linalg.norm(d, axis=1)
+            e = self.h["walls"]
+            self._set(e, "batched_positions", np.concatenate([(a + b) / 2, np.full((len(w), 1), 0.25)], 1).astype(np.float32))
+            self._set(e, "batched_wxyzs", yaw_wxyz(np.arctan2(d[:, 1], d[:, 0])))
+            self._set(e, "batched_scales", np.stack([length + 0.1, np.full(len(w), 0.1), np.full(len(w), 0.5)], 1).astype(np.float32))
+
+    # ------------------------------------------------------------------ update
+    def update(self, s: WorldSnapshot) -> None:
+        """Draw one frame (call with the sandbox lock held, or any consistent snapshot)."""
+        with self.server.atomic():
+            if s.layout != self.layout:
+                self._build(s)
+                self._static(s)
+            self._bodies(s)
+            self._lidar(s)
+            self._fov(s)
+            self._predictions(s)
+            self._attention(s)
+            self._trails(s)
+        self.last = s
+
+    def redraw(self) -> None:
+        if self.last is not None:
+            self.update(self.last)
+
+    def shown(self, s: WorldSnapshot) -> np.ndarray:
+        """Robots whose overlays are drawn."""
+        return np.arange(len(s.robot_pos)) if self.overlays.all_robots else np.array([s.selected])
+
+    @staticmethod
+    def _set(handle, name: str, value: np.ndarray) -> None:
+        old = getattr(handle, name)
+        if old is None or np.shape(old) != np.shape(value) or not np.array_equal(old, value):
+            setattr(handle, name, value)
+
+    def _bodies(self, s: WorldSnapshot) -> None:
+        h, ov, st = self.h, self.overlays, s.status
+        R, H, O = len(s.robot_pos), len(s.human_pos), len(s.obstacles)
+        if O:
+            o = s.obstacles
+            self._set(h["obstacles"], "batched_positions", np.concatenate([o[:, :2], np.zeros((O, 1))], 1).astype(np.float32))
+            self._set(h["obstacles"], "batched_scales", np.stack([o[:, 2], o[:, 2], np.full(O, 0.6)], 1).astype(np.float32))
+        if H:
+            hp = np.concatenate([s.human_pos, np.zeros((H, 1))], 1).astype(np.float32)
+            self._set(h["humans"], "batched_positions", hp)
+            self._set(h["humans"], "batched_scales", np.stack([s.human_radius, s.human_radius, np.full(H, HUMAN_HEIGHT)], 1).astype(np.float32))
+            g = np.concatenate([s.human_goal, np.full((H, 1), 0.005)], 1).astype(np.float32)
+            r = 0.5 * s.human_radius if ov.goals else np.zeros(H)
+            self._set(h["human_goals"], "batched_positions", g)
+            self._set(h["human_goals"], "batched_scales", np.stack([r, r, np.full(H, 0.01)], 1).astype(np.float32))
+            self._set(h["human_goals"], "batched_opacities", np.full(H, 0.4, np.float32))
+        # Robots: colour by status and by the selected robot's point of view.
+        cols = np.tile(np.asarray(OTHER_ROBOT, np.uint8), (R, 1))
+        cols[s.selected] = ROBOT
+        cols[st == SUCCESS] = ARRIVED
+        cols[np.isin(st, COLLISIONS)] = COLLIDED
+        cols[(st != RUNNING) & (st != SUCCESS) & ~np.isin(st, COLLISIONS)] = TIMED_OUT
+        alpha = np.where(s.robot_active, 1.0, FADED).astype(np.float32)
+        rp = np.concatenate([s.robot_pos, np.zeros((R, 1))], 1).astype(np.float32)
+        rad = s.robot_radius
+        e = h["robots"]
+        self._set(e, "batched_positions", rp)
+        self._set(e, "batched_scales", np.stack([rad, rad, np.full(R, ROBOT_HEIGHT)], 1).astype(np.float32))
+        self._set(e, "batched_colors", cols)
+        self._set(e, "batched_opacities", alpha)
+        gcol = np.where((st == RUNNING)[:, None], cols, np.asarray(ARRIVED, np.uint8)).astype(np.uint8)
+        gz = np.full((R, 1), 0.004)
+        gr = rad if ov.goals else np.zeros(R)
+        self._set(h["robot_goals"], "batched_positions", np.concatenate([s.robot_goal, gz], 1).astype(np.float32))
+        self._set(h["robot_goals"], "batched_scales", np.stack([gr, gr, np.full(R, 0.01)], 1).astype(np.float32))
+        self._set(h["robot_goals"], "batched_colors", gcol)
+        self._set(h["robot_goals"], "batched_opacities", np.full(R, 0.55, np.float32))
+        pr = np.full(R, 0.04 if ov.goals else 0.0)
+        self._set(h["goal_poles"], "batched_positions", np.concatenate([s.robot_goal, np.zeros((R, 1))], 1).astype(np.float32))
+        self._set(h["goal_poles"], "batched_scales", np.stack([pr, pr, np.full(R, 0.8)], 1).astype(np.float32))
+        self._set(h["goal_poles"], "batched_colors", gcol)
+        head = np.stack([np.cos(s.robot_yaw), np.sin(s.robot_yaw)], 1) * rad[:, None]
+        seg = np.empty((R, 2, 3), np.float32)
+        seg[:, 0, :2], seg[:, 1, :2] = s.robot_pos, s.robot_pos + head
+        seg[:, :, 2] = ROBOT_HEIGHT + 0.01
+        self._set(h["heading"], "points", seg)
+        gl = np.empty((R, 2, 3), np.float32)
+        gl[:, 0, :2], gl[:, 1, :2] = s.robot_pos, s.robot_goal
+        gl[:, :, 2] = np.where((ov.goals & s.robot_active)[:, None], 0.02, HIDDEN_Z)
+        self._set(h["goal_lines"], "points", gl)
+        self._set(h["goal_lines"], "colors", np.repeat(cols[:, None], 2, 1))
+        for i, lab in enumerate(h["labels"]):
+            z = ROBOT_HEIGHT + 0.35 if ov.labels else HIDDEN_Z
+            p = (float(s.robot_pos[i, 0]) + 0.25, float(s.robot_pos[i, 1]) + 0.25, z)
+            if tuple(lab.position) != p:
+                lab.position = p
+
+    def _lidar(self, s: WorldSnapshot) -> None:
+        from hamron.sim.lidar import lidar_points
+
+        ov = self.overlays
+        show = self.shown(s)
+        mode = (ov.lidar, ov.lidar_hits, len(show), len(s.ray_angles))
+        if mode != self._lidar_mode:
+            for k in ("lidar_rays", "lidar_hits"):
+                if k in self.h:
+                    self.h.pop(k).remove()
+            n = len(show) * len(s.ray_angles)
+            if ov.lidar and not ov.lidar_hits:
+                self.h["lidar_rays"] = self._segments("/overlay/lidar_rays", n, RAY_MISS, 1.0)
+            elif ov.lidar:
+                pts = np.full((n, 3), HIDDEN_Z, np.float32)
+                self.h["lidar_hits"] = self.scene.add_point_cloud("/overlay/lidar_hits", pts, RAY_HIT, point_size=0.07, point_shape="circle")
+            self._lidar_mode = mode
+        if not ov.lidar:
+            return
+        ends = lidar_points(s.robot_pos[show], s.robot_yaw[show], s.lidar[show], s.ray_angles)  # [S, rays, 2]
+        hit = (s.lidar[show] < s.lidar_range - 1e-6).reshape(-1)
+        active = np.repeat(s.robot_active[show], len(s.ray_angles))
+        if ov.lidar_hits:
+            pts = np.empty((hit.size, 3), np.float32)
+            pts[:, :2] = ends.reshape(-1, 2)
+            pts[:, 2] = np.where(active & hit, Z_LIDAR, HIDDEN_Z)
+            self.h["lidar_hits"].points = pts
+            return
+        seg = np.empty((hit.size, 2, 3), np.float32)
+        seg[:, 0, :2] = np.repeat(s.robot_pos[show], len(s.ray_angles), 0)
+        seg[:, 1, :2] = ends.reshape(-1, 2)
+        seg[:, :, 2] = np.where(active, Z_LIDAR, HIDDEN_Z)[:, None]
+        cols = np.where(hit[:, None, None], np.asarray(RAY_HIT, np.uint8), np.asarray(RAY_MISS, np.uint8))
+        e = self.h["lidar_rays"]
+        e.points = seg
+        self._set(e, "colors", np.broadcast_to(cols, seg.shape).astype(np.uint8))
+
+    def _fov(self, s: WorldSnapshot) -> None:
+        ov = self.overlays
+        show = self.shown(s)
+        A1, A2 = 46, 72
+        mode = (ov.fov1, ov.fov2, len(show))
+        if mode != self._fov_mode:
+            for k in ("fov1", "fov2"):
+                if k in self.h:
+                    self.h.pop(k).remove()
+            if ov.fov1:
+                self.h["fov1"] = self._segments("/overlay/fov1", len(show) * (A1 + 2), FOV1, 2.0)
+            if ov.fov2:
+                self.h["fov2"] = self._segments("/overlay/fov2", len(show) * (A2 + 2), FOV2, 1.5)
+            self._fov_mode = mode
+        for key, on, fov, rng, arcs in (("fov1", ov.fov1, s.lidar_fov, s.lidar_range, A1), ("fov2", ov.fov2, s.detection_fov, s.detection_range, A2)):
+            if on:
+                self.h[key].points = _wedges(s.robot_pos[show], s.robot_yaw[show], s.robot_active[show], fov, rng, arcs)
+
+    def _predictions(self, s: WorldSnapshot) -> None:
+        ov = self.overlays
+        show = self.shown(s)
+        N, T = s.mask.shape[1], s.trajectories.shape[2]
+        n = len(show) * (N - 1) * (T - 1)
+        if (ov.predictions, len(show), N, T) != self._pred_mode:
+            if "pred" in self.h:
+                self.h.pop("pred").remove()
+            if ov.predictions:
+                self.h["pred"] = self._segments("/overlay/predictions", n, HUMAN, 2.0)
+            self._pred_mode = (ov.predictions, len(show), N, T)
+        if not ov.predictions:
+            return
+        traj = robot_to_world(s.trajectories[show][:, 1:].astype(np.float64), s.robot_pos[show], s.robot_yaw[show])  # [S, N-1, T, 2]
+        seg = np.empty((len(show), N - 1, T - 1, 2, 3), np.float32)
+        seg[..., 0, :2], seg[..., 1, :2] = traj[:, :, :-1], traj[:, :, 1:]
+        vis = s.mask[show][:, 1:]  # [S, N-1]
+        seg[..., 2] = np.where(vis, Z_PRED, HIDDEN_Z)[:, :, None, None]
+        kind = s.node_kind[show][:, 1:]
+        col = np.where((kind == 2)[..., None], np.asarray(HUMAN, np.uint8), np.asarray(OTHER_ROBOT, np.uint8))  # [S, N-1, 3]
+        # Fade along the horizon: near steps strong, far steps light.
+        fade = np.linspace(0.0, 0.6, T - 1)[None, None, :, None]
+        c = (col[:, :, None, :] * (1 - fade) + 255 * fade).astype(np.uint8)  # [S, N-1, T-1, 3]
+        e = self.h["pred"]
+        e.points = seg.reshape(-1, 2, 3)
+        self._set(e, "colors", np.repeat(c.reshape(-1, 1, 3), 2, 1))
+
+    def _attention(self, s: WorldSnapshot) -> None:
+        """Edges from each robot to the nodes its interaction filter keeps (width and colour by
+        attention weight); dropped ones faint or hidden. Instance ``i * (N - 1) + (n - 1)`` is
+        robot i's node n."""
+        ov, e = self.overlays, self.h["edges"]
+        R, N = s.mask.shape
+        show = np.zeros(R, bool)
+        show[self.shown(s)] = True
+        kind, index = s.node_kind[:, 1:], s.node_index[:, 1:]  # [R, N-1]
+        target = np.zeros((R, N - 1, 2))  # where each edge ends: the node's entity now
+        hm, rm = kind == 2, kind == 1
+        target[hm] = s.human_pos[index[hm]]
+        target[rm] = s.robot_pos[index[rm]]
+        a = np.broadcast_to(s.robot_pos[:, None, :], target.shape)
+        visible = s.mask[:, 1:] & s.learned[:, None] & show[:, None] & s.robot_active[:, None] & ov.attention
+        keep = np.nan_to_num(s.keep[:, 1:]) > 0.5
+        kept = visible & keep
+        dropped = visible & ~keep
+        att = np.nan_to_num(s.attention[:, 1:])
+        top = np.max(np.where(kept, att, 0.0), axis=1, keepdims=True, initial=0.0)
+        w = np.where(kept, att / np.maximum(top, 1e-9), 0.0)  # [R, N-1] in [0, 1]
+        d = target - a
+        length = np.linalg.norm(d, axis=-1)
+        width = np.where(kept, EDGE_MIN_WIDTH + (EDGE_MAX_WIDTH - EDGE_MIN_WIDTH) * w, DROPPED_WIDTH)
+        on = kept | (dropped & (not ov.hide_dropped))
+        pos = np.concatenate([(a + target) / 2, np.full((R, N - 1, 1), Z_EDGE)], -1)
+        pos[~on] = (0.0, 0.0, HIDDEN_Z)
+        scale = np.stack([length, width, np.full_like(length, 0.02)], -1)
+        scale[~on] = 0.0
+        col = EDGE_LOW + (EDGE_HIGH - EDGE_LOW) * w[..., None]
+        col[~kept] = EDGE_DROPPED
+        opac = np.where(kept, 1.0, np.where(on, DROPPED_OPACITY, 0.0))
+        self.edges = {"visible": visible, "kept": kept, "dropped": dropped, "weight": w, "target": target}
+        self._set(e, "batched_positions", pos.reshape(-1, 3).astype(np.float32))
+        self._set(e, "batched_wxyzs", yaw_wxyz(np.arctan2(d[..., 1], d[..., 0]).reshape(-1)))
+        self._set(e, "batched_scales", scale.reshape(-1, 3).astype(np.float32))
+        self._set(e, "batched_colors", col.reshape(-1, 3).astype(np.uint8))
+        self._set(e, "batched_opacities", opac.reshape(-1).astype(np.float32))
+
+    def _trails(self, s: WorldSnapshot) -> None:
+        e = self.h["trails"]
+        R, H = len(s.robot_pos), len(s.human_pos)
+        L = TRAIL_LENGTH
+        cap = (L - 1) * (R + H)
+        seg = np.zeros((cap, 2, 3), np.float32)
+        seg[..., 2] = HIDDEN_Z
+        cols = np.empty((cap, 2, 3), np.uint8)
+        cols[: (L - 1) * R] = (250, 190, 130)
+        cols[(L - 1) * R :] = (150, 175, 205)
+        if self.overlays.trails and len(s.robot_trail) > 1:
+            tr = np.concatenate([s.robot_trail, s.human_trail], 1)  # [l, R+H, 2]
+            k = len(tr) - 1
+            body = np.arange(R + H)
+            slots = (body[None, :] * (L - 1) + np.arange(k)[:, None]).reshape(-1)
+            a, b = tr[:-1].reshape(-1, 2), tr[1:].reshape(-1, 2)
+            seg[slots, 0, :2], seg[slots, 1, :2] = a, b
+            moved = np.linalg.norm(b - a, axis=1) < 2.0  # a jump is a respawn: no trail
+            seg[slots, :, 2] = np.where(moved, Z_TRAIL, HIDDEN_Z)[:, None]
+        e.points = seg
+        self._set(e, "colors", cols)
+
+
+def _wedges(pos: np.ndarray, yaw: np.ndarray, active: np.ndarray, fov: float, radius: float, arcs: int) -> np.ndarray:
+    """Outline of a field-of-view wedge (2 edges + ``arcs`` arc segments) for each robot: [S * (arcs + 2), 2, 3].
+    A full circle draws the two edges collapsed onto the heading."""
+    S = len(pos)
+    ang = yaw[:, None] + np.linspace(-fov / 2, fov / 2, arcs + 1)[None, :]  # [S, arcs+1]
+    arc = pos[:, None, :] + radius * np.stack([np.cos(ang), np.sin(ang)], -1)  # [S, arcs+1, 2]
+    seg = np.empty((S, arcs + 2, 2, 3), np.float32)
+    seg[:, :arcs, 0, :2], seg[:, :arcs, 1, :2] = arc[:, :-1], arc[:, 1:]
+    seg[:, arcs, 0, :2], seg[:, arcs, 1, :2] = pos, arc[:, 0]
+    seg[:, arcs + 1, 0, :2], seg[:, arcs + 1, 1, :2] = pos, arc[:, -1]
+    seg[..., 2] = np.where(active, 0.02, HIDDEN_Z)[:, None, None]
+    return seg.reshape(-1, 2, 3)
+
+
+def _grid(size: float, cell: float = 1.0) -> np.ndarray:
+    """1 m grid lines over the arena, as segments [M, 2, 3] just above the ground."""
+    half = size / 2
+    ticks = np.arange(-half, half + 1e-9, cell)
+    seg = []
+    for t in ticks:
+        seg += [[(t, -half, 0.002), (t, half, 0.002)], [(-half, t, 0.002), (half, t, 0.002)]]
+    return np.asarray(seg, np.float32)

@@ -1,0 +1,74 @@
+"""Screenshots of the running sandbox in headless chromium (``hamron-viz screenshot``), e.g. the
+README's ``docs/sandbox.png``. Needs Debian's chromium at ``/usr/bin/chromium`` and Playwright."""
+
+from __future__ import annotations
+
+import socket
+import tempfile
+import time
+from pathlib import Path
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]  # fmt: skip
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def screenshot(
+    out: Path,
+    scenario: str = "paper_default",
+    policy: str | None = None,
+    checkpoint_dir: Path | None = None,
+    steps: int = 14,
+    seed: int = 0,
+    width: int = 1400,
+    height: int = 860,
+    tab: str = "Run",
+    settle_s: float = 4.0,
+    all_robots: bool = False,
+) -> Path:
+    """Open the sandbox on ``scenario`` (robots on ``policy``), play ``steps`` steps, and save
+    what the browser shows to ``out``."""
+    if not CHROMIUM.exists():
+        raise FileNotFoundError(f"{CHROMIUM} is missing: apt-get install -y chromium")
+    from fastapi.testclient import TestClient
+    from playwright.sync_api import sync_playwright
+
+    from .server import create_app
+
+    app = create_app(scenario, policy=policy, seed=seed, viser_port=_free_port(), checkpoint_dir=checkpoint_dir, tick=False)
+    with TestClient(app) as api, tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(
+            profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
+            viewport={"width": width, "height": height},
+        )  # fmt: skip
+        try:
+            page = ctx.new_page()
+            page.goto(api.get("/api/info").json()["viser_url"])
+            page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=90_000)
+            state = api.post("/api/sim/step", json={"steps": steps}).json()
+            running = [r["index"] for r in state["robots"] if r["active"]]
+            if running:  # show the view of a robot still in the world
+                api.post("/api/sim/settings", json={"selected": running[0]})
+            if all_robots:
+                app.state.scene.overlays.all_robots = True
+                app.state.scene.redraw()
+            if tab != "Run":
+                page.get_by_role("tab", name=tab).click()
+            time.sleep(settle_s)
+            for button in page.locator(".mantine-Notification-closeButton").all():
+                button.click()
+            time.sleep(1.0)
+            out = Path(out)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(out))
+        finally:
+            ctx.close()
+    return out

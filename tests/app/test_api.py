@@ -1,0 +1,291 @@
+"""The REST API in-process (TestClient, lifespan on, viser on a free port)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hamron.sim.scenario import Scenario, load_scenario
+
+from .conftest import SHIPPED, free_spot, small_scenario
+
+
+def loc_of(resp) -> list[list]:
+    return [d["loc"] for d in resp.json()["detail"]]
+
+
+def test_pages_and_openapi(make_client):
+    c = make_client()
+    r = c.get("/")
+    assert r.status_code == 200 and "hamron sandbox" in r.text and "/api/scenarios" in r.text
+    assert c.get("/docs").status_code == 200
+    paths = c.get("/openapi.json").json()["paths"]
+    for p in ("/api/scenarios", "/api/scenarios/{name}", "/api/checkpoints", "/api/state", "/api/sim/play",
+              "/api/sim/pause", "/api/sim/step", "/api/sim/reset", "/api/policy", "/api/entities"):  # fmt: skip
+        assert p in paths
+    info = c.get("/api/info").json()
+    assert info["viser_url"].startswith("http://127.0.0.1:") and info["scenario"] == "paper_default"
+
+
+def test_list_and_get_scenarios(make_client, scenario_dir):
+    c = make_client()
+    listed = {s["name"]: s for s in c.get("/api/scenarios").json()}
+    assert set(listed) == SHIPPED
+    assert all(s["shipped"] and s["valid"] for s in listed.values())
+    assert listed["paper_default"]["robots"] == 3 and listed["paper_default"]["obstacles"] == 15
+    r = c.get("/api/scenarios/doorway")
+    assert r.status_code == 200
+    assert Scenario.model_validate(r.json()) == load_scenario("doorway", scenario_dir)
+    assert c.get("/api/scenarios/nope").status_code == 404
+
+
+def test_scenario_round_trip_is_identical_and_atomic(make_client, scenario_dir):
+    c = make_client()
+    sc = small_scenario("my_room")
+    body = sc.model_dump(mode="json")
+    r = c.put("/api/scenarios/my_room", json=body)
+    assert r.status_code == 201, r.text
+    assert r.json()["created"] is True
+    got = c.get("/api/scenarios/my_room")
+    assert got.status_code == 200
+    assert Scenario.model_validate(got.json()) == sc
+    assert load_scenario(scenario_dir / "my_room.json") == sc
+    # Written through a temporary file renamed into place: nothing else is left behind.
+    assert sorted(p.name for p in scenario_dir.iterdir() if p.name.startswith(".")) == []
+    # Replacing a user's scenario needs no confirmation.
+    body["description"] = "second version"
+    r = c.put("/api/scenarios/my_room", json=body)
+    assert r.status_code == 200 and r.json()["created"] is False
+    assert c.get("/api/scenarios/my_room").json()["description"] == "second version"
+    assert "my_room" in {s["name"] for s in c.get("/api/scenarios").json()}
+
+
+@pytest.mark.parametrize(
+    "patch, field",
+    [
+        ({"arena_size": "big"}, "arena_size"),
+        ({"arena_size": -3}, "arena_size"),
+        ({"obstacles": {"fixed": [{"x": 0, "y": 0, "radius": -1}]}}, "radius"),
+        ({"robots": {"fixed": [{"start": [0, 0]}]}}, "goal"),
+        ({"colour": "red"}, "colour"),
+        ({"sim": {"dt": 0}}, "dt"),
+    ],
+)
+def test_bad_bodies_are_422_naming_the_field_and_leave_the_file(make_client, scenario_dir, patch, field):
+    c = make_client()
+    good = small_scenario("keep_me").model_dump(mode="json")
+    assert c.put("/api/scenarios/keep_me", json=good).status_code == 201
+    before = (scenario_dir / "keep_me.json").read_bytes()
+    r = c.put("/api/scenarios/keep_me", json=good | patch)
+    assert r.status_code == 422, r.text
+    assert any(field in [str(x) for x in loc] for loc in loc_of(r)), r.json()
+    assert (scenario_dir / "keep_me.json").read_bytes() == before
+
+
+def test_world_errors_are_422_with_the_field_in_the_message(make_client, scenario_dir):
+    c = make_client()
+    bad = small_scenario("inside").model_dump(mode="json")
+    bad["robots"]["fixed"][0]["start"] = [0.0, 3.0]  # inside obstacle 0
+    r = c.put("/api/scenarios/inside", json=bad)
+    assert r.status_code == 422
+    assert "robots.fixed[0].start" in r.json()["detail"][0]["msg"]
+    assert not (scenario_dir / "inside.json").exists()
+    # The name in the body must be the name in the path.
+    r = c.put("/api/scenarios/other", json=small_scenario("inside").model_dump(mode="json"))
+    assert r.status_code == 422 and loc_of(r) == [["body", "name"]]
+
+
+@pytest.mark.parametrize("name", ["a.b", "a b", "-abc", "x" * 65, "%2e%2e", "..json", "a%2Fb", "..%2Fx"])
+def test_bad_names_are_refused(make_client, scenario_dir, name):
+    c = make_client()
+    before = sorted(p.name for p in scenario_dir.parent.rglob("*"))
+    body = small_scenario("ok").model_dump(mode="json")
+    for method in ("get", "delete"):
+        r = getattr(c, method)(f"/api/scenarios/{name}")
+        assert r.status_code in (404, 422), (method, r.status_code)
+    r = c.put(f"/api/scenarios/{name}", json=body)
+    assert r.status_code in (404, 422)
+    if r.status_code == 422:
+        assert any("name" in [str(x) for x in loc] for loc in loc_of(r))
+    assert sorted(p.name for p in scenario_dir.parent.rglob("*")) == before
+
+
+@pytest.mark.parametrize("path", ["/api/scenarios/..", "/api/scenarios/../etc", "/api/scenarios/a/b"])
+def test_paths_that_leave_the_folder_never_reach_a_file(make_client, scenario_dir, path):
+    c = make_client()
+    before = sorted(p.name for p in scenario_dir.parent.parent.rglob("*"))
+    r = c.put(path, json=small_scenario("ok").model_dump(mode="json"))
+    assert r.status_code in (404, 405, 422)
+    assert sorted(p.name for p in scenario_dir.parent.parent.rglob("*")) == before
+
+
+def test_shipped_scenarios_need_confirmation(make_client, scenario_dir):
+    c = make_client()
+    path = scenario_dir / "paper_default.json"
+    before = path.read_bytes()
+    body = c.get("/api/scenarios/paper_default").json()
+    body["description"] = "changed"
+    r = c.put("/api/scenarios/paper_default", json=body)
+    assert r.status_code == 409 and "overwrite=true" in r.json()["detail"]
+    assert path.read_bytes() == before
+    assert c.delete("/api/scenarios/paper_default").status_code == 409
+    assert path.exists()
+    r = c.put("/api/scenarios/paper_default?overwrite=true", json=body)
+    assert r.status_code == 200
+    assert json.loads(path.read_text())["description"] == "changed"
+    assert c.delete("/api/scenarios/paper_default?force=true").status_code == 200
+    assert not path.exists()
+
+
+def test_delete_user_scenario_and_unknown(make_client, scenario_dir):
+    c = make_client()
+    c.put("/api/scenarios/tmp1", json=small_scenario("tmp1").model_dump(mode="json"))
+    assert c.delete("/api/scenarios/tmp1").json() == {"deleted": "tmp1"}
+    assert not (scenario_dir / "tmp1.json").exists()
+    assert c.delete("/api/scenarios/tmp1").status_code == 404
+
+
+def test_checkpoints_recordings_policies(make_client, checkpoint_dir, tmp_path):
+    rec = tmp_path / "runs" / "r1" / "train.rrd"
+    rec.parent.mkdir(parents=True)
+    rec.write_bytes(b"x" * 10)
+    c = make_client("paper_default", checkpoints=checkpoint_dir, policy="orca")
+    cks = c.get("/api/checkpoints").json()
+    assert [k["name"] for k in cks] == ["hamron_tiny"] and cks[0]["path"].endswith("hamron_tiny/policy.pt")
+    assert [r["name"] for r in c.get("/api/recordings").json()] == ["runs/r1/train.rrd"]
+    pol = c.get("/api/policies").json()
+    assert pol["policies"] == ["straight", "social_force", "orca", "hamron_tiny"] and pol["best"] == "hamron_tiny"
+
+
+def test_default_policy_is_the_hamron_checkpoint_else_orca(make_client, checkpoint_dir):
+    c = make_client("paper_default")
+    assert {r["policy"] for r in c.get("/api/state").json()["robots"]} == {"orca"}
+    c2 = make_client("paper_default", checkpoints=checkpoint_dir)
+    robots = c2.get("/api/state").json()["robots"]
+    assert {r["policy"] for r in robots} == {"hamron_tiny"} and all(r["learned"] for r in robots)
+
+
+def test_state_and_sim_controls(make_client):
+    c = make_client()
+    s = c.get("/api/state").json()
+    assert s["scenario"] == "paper_default" and len(s["robots"]) == 3 and len(s["humans"]) == 15
+    assert len(s["obstacles"]) == 15 and len(s["walls"]) == 4
+    assert {r["status"] for r in s["robots"]} == {"running"}
+    assert s["metrics"]["t"] == 0 and not s["playing"]
+    r = c.post("/api/sim/step", json={"steps": 4}).json()
+    assert r["stepped"] == 4 and r["metrics"]["t"] == 4
+    assert r["robots"][0]["position"] != s["robots"][0]["position"]
+    assert c.post("/api/sim/step").json()["metrics"]["t"] == 5
+    assert c.post("/api/sim/step", json={"steps": 0}).status_code == 422
+    assert c.post("/api/sim/reset").json()["metrics"]["t"] == 0
+    assert c.post("/api/sim/reset", json={"seed": 7}).json()["seed"] == 7
+    assert c.post("/api/sim/play").json()["playing"] is True
+    assert c.post("/api/sim/pause").json()["playing"] is False
+    r = c.post("/api/sim/settings", json={"speed": 4, "loop": True, "selected": 2}).json()
+    assert (r["speed"], r["loop"], r["selected"]) == (4.0, True, 2)
+    r = c.post("/api/sim/settings", json={"selected": 9})
+    assert r.status_code == 422 and loc_of(r) == [["body", "selected"]]
+    assert c.post("/api/sim/settings", json={"speed": "fast"}).status_code == 422
+
+
+def test_episode_runs_to_its_end_and_stops_on_the_final_frame(make_client):
+    c = make_client()
+    c.post("/api/policy", json={"robot": "all", "policy": "straight"})
+    r = c.post("/api/sim/step", json={"steps": 500}).json()
+    m = r["metrics"]
+    assert m["episode_over"] and r["stepped"] <= 100
+    # Finished robots are frozen where they finished, with a status; the state is not reset.
+    assert m["t"] == r["stepped"] and m["running"] == 0
+    assert all(rb["status"] != "running" and not rb["active"] for rb in r["robots"]) or m["t"] == 100
+    assert m["total"]["robot_episodes"] == 3 and m["total"]["episodes"] == 1
+    assert c.post("/api/sim/step").json()["stepped"] == 0
+    # Play starts the next episode.
+    c.post("/api/sim/play")
+    s = c.get("/api/state").json()
+    assert s["metrics"]["t"] == 0 and s["metrics"]["episode"] == 2 and s["seed"] == 1
+
+
+def test_policy_route(make_client, checkpoint_dir):
+    c = make_client(checkpoints=checkpoint_dir, policy="orca")
+    r = c.post("/api/policy", json={"robot": "all", "policy": "social_force"})
+    assert r.status_code == 200 and r.json()["policies"] == ["social_force"] * 3
+    r = c.post("/api/policy", json={"robot": 1, "policy": "hamron_tiny"})
+    assert r.status_code == 200 and r.json()["policies"] == ["social_force", "hamron_tiny", "social_force"]
+    robots = c.get("/api/state").json()["robots"]
+    assert [rb["learned"] for rb in robots] == [False, True, False]
+    c.post("/api/sim/step", json={"steps": 2})
+    r = c.post("/api/policy", json={"robot": "all", "policy": "nope"})
+    assert r.status_code == 422 and loc_of(r) == [["body", "policy"]]
+    r = c.post("/api/policy", json={"robot": 3, "policy": "orca"})
+    assert r.status_code == 422 and loc_of(r) == [["body", "robot"]]
+    r = c.post("/api/policy", json={"robot": "some", "policy": "orca"})
+    assert r.status_code == 422 and any("robot" in loc for loc in loc_of(r))
+    r = c.post("/api/policy", json={"policy": "/etc/passwd"})
+    assert r.status_code == 422  # only checkpoints in the checkpoints folder are ever loaded
+    assert c.post("/api/policy", json={"robot": "all"}).status_code == 422
+
+
+def test_place_entities_through_the_api(make_client):
+    c = make_client()
+    x, y = free_spot(c.get("/api/state").json(), 0.3)
+    r = c.post("/api/entities", json={"kind": "obstacle", "x": x, "y": y, "radius": 0.3})
+    assert r.status_code == 201, r.text
+    k = r.json()["index"]
+    sb = c.app.state.sandbox
+    assert tuple(sb.state.obstacles[0, k]) == pytest.approx((x, y, 0.3))
+    s = c.get("/api/state").json()
+    assert s["fixed"] and s["obstacles"][k] == {"index": k, "position": [x, y], "radius": 0.3}
+    # The random draw became fixed entities: everything else is where it was.
+    assert len(s["obstacles"]) == 16 and len(s["robots"]) == 3
+    # Refused placements leave the world as it was, and say why.
+    for body, word in [
+        ({"kind": "obstacle", "x": x + 0.1, "y": y, "radius": 0.3}, "overlaps"),
+        ({"kind": "obstacle", "x": 9.0, "y": 0.0, "radius": 0.3}, "outside the arena"),
+        ({"kind": "robot", "start": [x, y], "goal": [-x, -y]}, "inside obstacles"),
+    ]:
+        r = c.post("/api/entities", json=body)
+        assert r.status_code == 422 and word in r.json()["detail"][0]["msg"], r.text
+    assert c.get("/api/state").json()["obstacles"] == s["obstacles"]
+    assert c.post("/api/entities", json={"kind": "tree", "x": 0, "y": 0}).status_code == 422
+    assert c.post("/api/entities", json={"kind": "obstacle", "x": 0, "y": 0, "radius": -1}).status_code == 422
+
+
+@pytest.fixture
+def small_in_folder(scenario_dir):
+    from hamron.sim.scenario import save_scenario
+
+    save_scenario(small_scenario(), scenario_dir)
+    return scenario_dir
+
+
+def test_entities_on_a_fixed_scenario(make_client, small_in_folder):
+    c = make_client("small")
+    assert c.post("/api/entities", json={"kind": "human", "start": [2.5, 0.0], "goal": [4.0, -1.0]}).status_code == 201
+    assert c.post("/api/entities", json={"kind": "robot", "start": [-4.5, 4.5], "goal": [4.5, -4.5]}).status_code == 201
+    assert c.post("/api/entities", json={"kind": "wall", "start": [-2.0, 5.0], "end": [2.0, 5.0]}).status_code == 201
+    s = c.get("/api/state").json()
+    assert len(s["humans"]) == 5 and len(s["robots"]) == 4 and len(s["walls"]) == 5
+    assert s["robots"][3]["position"] == [-4.5, 4.5] and s["robots"][3]["goal"] == [4.5, -4.5]
+    assert s["walls"][4]["start"] == [-2.0, 5.0]
+    sb = c.app.state.sandbox
+    assert sb.sim.R == 4 and sb.sim.H == 5
+    assert c.delete("/api/entities/obstacle/0").status_code == 200
+    assert len(c.get("/api/state").json()["obstacles"]) == 1
+    assert c.delete("/api/entities/obstacle/5").status_code == 404
+    live = c.get("/api/scenario").json()
+    assert len(live["robots"]["fixed"]) == 4 and len(live["obstacles"]["fixed"]) == 1
+
+
+def test_load_and_randomise(make_client, small_in_folder):
+    c = make_client()
+    r = c.post("/api/scenario/load", json={"name": "small"})
+    assert r.status_code == 200 and r.json()["scenario"] == "small" and len(r.json()["robots"]) == 3
+    assert c.post("/api/scenario/load", json={"name": "nope"}).status_code == 404
+    r = c.post("/api/scenario/load", json={"name": "../x"})
+    assert r.status_code == 422 and loc_of(r) == [["body", "name"]]
+    c.post("/api/scenario/load", json={"name": "doorway"})
+    a = c.post("/api/scenario/randomise", json={"seed": 1}).json()
+    b = c.post("/api/scenario/randomise", json={"seed": 2}).json()
+    assert a["fixed"] and len(a["walls"]) == 6 and len(a["robots"]) == 3
+    assert a["robots"][0]["position"] != b["robots"][0]["position"]

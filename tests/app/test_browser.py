@@ -1,0 +1,153 @@
+"""The sandbox in a real browser: Debian's chromium driven by Playwright against the real server.
+
+The test fails (it does not skip) when chromium is missing: CI installs it (``.ci/run``).
+Screenshots are kept under ``test-artifacts/`` (git-ignored).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from .conftest import SHIPPED, free_port
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]  # fmt: skip
+CONNECT_TIMEOUT_MS = 90_000
+
+
+@pytest.fixture
+def live_server(scenario_dir, empty_checkpoints, tmp_path):
+    """The real app under uvicorn in a thread, on free ports, tick thread on."""
+    import uvicorn
+    from hamron_app.server import create_app
+
+    app = create_app(
+        "paper_default", policy="orca", viser_port=free_port(), scenario_dir=scenario_dir,
+        checkpoint_dir=empty_checkpoints, runs_dir=tmp_path / "runs", shipped=SHIPPED,
+    )  # fmt: skip
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        assert thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
+        time.sleep(0.05)
+    yield app, f"http://127.0.0.1:{port}"
+    server.should_exit = True
+    thread.join(timeout=20)
+
+
+def project(camera, point) -> tuple[float, float]:
+    """Pixel (in the camera's image) of a world point: viser's cameras follow OpenCV's convention
+    (x right, y down, z forward), ``wxyz`` rotates camera to world, ``fov`` is vertical."""
+    import viser.transforms as tf
+
+    R = tf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    pc = R.T @ (np.asarray(point, float) - np.asarray(camera.position))
+    assert pc[2] > 0, "the point is behind the camera"
+    f = (camera.image_height / 2) / np.tan(camera.fov / 2)
+    return camera.image_width / 2 + f * pc[0] / pc[2], camera.image_height / 2 + f * pc[1] / pc[2]
+
+
+def clear_spot(state: dict, radius: float) -> tuple[float, float]:
+    """A point in the lower right quarter of the arena (away from the notifications, top left),
+    clear of every body and goal."""
+    bodies = [(o["position"], o["radius"]) for o in state["obstacles"]]
+    for h in state["humans"]:
+        bodies += [(h["position"], h["radius"]), (h["goal"], h["radius"])]
+    for r in state["robots"]:
+        bodies += [(r["position"], r["radius"]), (r["goal"], r["radius"])]
+    for y in np.arange(-1.5, -4.6, -0.25):
+        for x in np.arange(1.0, 4.6, 0.25):
+            if all(np.hypot(x - p[0], y - p[1]) > r + radius + 0.3 for p, r in bodies):
+                return float(x), float(y)
+    raise AssertionError("no clear spot in the lower right quarter")
+
+
+def state_if(api: httpx.Client, cond):
+    s = api.get("/api/state").json()
+    return s if cond(s) else None
+
+
+def wait_for(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def test_browser_places_an_obstacle_and_plays(live_server):
+    assert CHROMIUM.exists(), "Debian chromium is missing: apt-get install -y chromium (CI's .ci/run installs it)"
+    from playwright.sync_api import sync_playwright
+
+    app, base = live_server
+    api = httpx.Client(base_url=base, timeout=10)
+    viser_server = app.state.viser
+    viser_url = api.get("/api/info").json()["viser_url"]
+    ARTIFACTS.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(
+            profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
+            viewport={"width": 1280, "height": 800},
+        )  # fmt: skip
+        try:
+            page = ctx.new_page()
+            page.set_default_timeout(30_000)
+            page.goto(viser_url)
+            # Connected: viser mounts its green cloud-check icon only in the "connected" state.
+            page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=CONNECT_TIMEOUT_MS)
+            client = wait_for(lambda: next(iter(viser_server.get_clients().values()), None), 30, "the viser client")
+            page.get_by_role("button", name="Play").wait_for()
+            wait_for(lambda: client.camera.image_width > 0, 30, "the client's camera")
+            time.sleep(2.0)  # let the first frames render
+            page.screenshot(path=str(ARTIFACTS / "sandbox_browser_connected.png"))
+
+            # The "add obstacle" tool, then a click on the ground at a known world point.
+            page.get_by_role("tab", name="Editor").click()
+            page.get_by_role("button", name="Add obstacle").click()
+            wait_for(lambda: app.state.gui.tools.tool == "obstacle", 10, "the obstacle tool")
+            state = api.get("/api/state").json()
+            n_before = len(state["obstacles"])
+            target = clear_spot(state, app.state.gui.tools.radius)
+            u, v = project(client.camera, (*target, 0.0))
+            box = page.locator("canvas").nth(1).bounding_box()
+            assert box is not None and box["width"] > 100
+            px = box["x"] + u * box["width"] / client.camera.image_width
+            py = box["y"] + v * box["height"] / client.camera.image_height
+            assert box["x"] <= px <= box["x"] + box["width"] and box["y"] <= py <= box["y"] + box["height"]
+            page.mouse.click(px, py)
+            state = wait_for(lambda: state_if(api, lambda s: len(s["obstacles"]) > n_before), 20, "the clicked obstacle")
+            placed = state["obstacles"][-1]
+            err = float(np.hypot(placed["position"][0] - target[0], placed["position"][1] - target[1]))
+            assert err < 0.2, f"obstacle at {placed['position']}, clicked at {target} (error {err:.3f} m)"
+            assert placed["radius"] == pytest.approx(app.state.gui.tools.radius)
+            sb = app.state.sandbox
+            assert tuple(sb.state.obstacles[0, -1, :2]) == pytest.approx(placed["position"], abs=1e-3)
+
+            # Play: the robots move.
+            page.get_by_role("tab", name="Run").click()
+            start = np.array([r["position"] for r in state["robots"]])
+            page.get_by_role("button", name="Play").click()
+            moved = wait_for(lambda: state_if(api, lambda s: s["metrics"]["t"] >= 4), 30, "playback")
+            assert moved["playing"] or moved["metrics"]["episode_over"]
+            now = np.array([r["position"] for r in moved["robots"]])
+            assert np.linalg.norm(now - start, axis=1).max() > 0.5
+            time.sleep(0.5)
+            page.screenshot(path=str(ARTIFACTS / "sandbox_browser_playing.png"))
+        finally:
+            ctx.close()

@@ -1,0 +1,267 @@
+"""What the viser scene holds, checked against the simulator (no browser: handles keep their state)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hamron.policy.checkpoint import load_checkpoint_policy
+from hamron.policy.hamron_net import HamronPolicy
+from hamron.sim.lidar import lidar_points
+from hamron.sim.observation import node_trajectory
+from hamron.sim.scenario import save_scenario
+
+from .conftest import free_spot, ray_to, small_scenario
+
+
+@pytest.fixture
+def small_dir(scenario_dir):
+    save_scenario(small_scenario(), scenario_dir)
+    return scenario_dir
+
+
+def world(c):
+    app = c.app
+    return app.state.sandbox, app.state.scene
+
+
+def test_lidar_handle_holds_one_segment_per_ray_ending_at_the_ranges(make_client, small_dir):
+    c = make_client("small", policy="orca")
+    sb, scene = world(c)
+    c.post("/api/sim/step", json={"steps": 3})
+    rays = scene.h["lidar_rays"].points
+    sel = sb.selected
+    n = len(sb.sim.ray_angles)
+    assert rays.shape == (n, 2, 3)
+    st, obs = sb.state, sb.obs
+    ends = lidar_points(st.robot_pos[0, sel], st.robot_yaw[0, sel], obs.lidar[0, sel], sb.sim.ray_angles)
+    np.testing.assert_allclose(rays[:, 1, :2], ends, atol=1e-4)
+    np.testing.assert_allclose(rays[:, 0, :2], np.broadcast_to(st.robot_pos[0, sel], (n, 2)), atol=1e-5)
+    # The ranges are the simulator's: segment lengths equal obs.lidar, and some rays hit something.
+    lengths = np.linalg.norm(rays[:, 1, :2] - rays[:, 0, :2], axis=1)
+    np.testing.assert_allclose(lengths, obs.lidar[0, sel], atol=1e-4)
+    assert (obs.lidar[0, sel] < sb.sim.cfg.lidar.max_range).any()
+    # Selecting another robot draws its rays; "all robots" draws every robot's.
+    c.post("/api/sim/settings", json={"selected": 2})
+    ends2 = lidar_points(st.robot_pos[0, 2], st.robot_yaw[0, 2], obs.lidar[0, 2], sb.sim.ray_angles)
+    np.testing.assert_allclose(scene.h["lidar_rays"].points[:, 1, :2], ends2, atol=1e-4)
+    scene.overlays.all_robots = True
+    scene.redraw()
+    allr = scene.h["lidar_rays"].points
+    assert allr.shape == (3 * n, 2, 3)
+    ends_all = lidar_points(st.robot_pos[0], st.robot_yaw[0], obs.lidar[0], sb.sim.ray_angles).reshape(-1, 2)
+    np.testing.assert_allclose(allr[:, 1, :2], ends_all, atol=1e-4)
+    # Hit points instead of rays: only the hits are above the ground.
+    scene.overlays.lidar_hits = True
+    scene.redraw()
+    pts = scene.h["lidar_hits"].points
+    hit = obs.lidar[0].reshape(-1) < sb.sim.cfg.lidar.max_range - 1e-6
+    np.testing.assert_allclose(pts[hit, :2], ends_all[hit], atol=2e-2)  # float16 on the wire
+    assert (pts[hit, 2] > 0).all() and (pts[~hit, 2] < 0).all()
+
+
+def test_scene_updates_in_place(make_client, small_dir):
+    c = make_client("small", policy="orca")
+    sb, scene = world(c)
+    handles = dict(scene.h)
+    c.post("/api/sim/step", json={"steps": 5})
+    assert all(scene.h[k] is h for k, h in handles.items())
+    np.testing.assert_allclose(scene.h["robots"].batched_positions[:, :2], sb.state.robot_pos[0], atol=1e-5)
+    np.testing.assert_allclose(scene.h["humans"].batched_positions[:, :2], sb.state.human_pos[0], atol=1e-5)
+    trails = scene.h["trails"].points
+    assert (trails[:, :, 2] > 0).sum() >= 2 * 5 * (sb.sim.R + sb.sim.H) - 2  # 5 segments per moving body
+
+
+def test_checkpoint_fixture_loads():
+    from pathlib import Path
+    from tempfile import TemporaryDirectory
+
+    from .conftest import make_checkpoint
+
+    with TemporaryDirectory() as d:
+        path = make_checkpoint(Path(d) / "hamron_x", small_scenario())
+        pol = load_checkpoint_policy(path.parent, small_scenario().sim)
+    assert isinstance(pol, HamronPolicy)
+
+
+def test_attention_edges_equal_the_policys_keep_mask(make_client, small_dir, checkpoint_dir):
+    c = make_client("small", checkpoints=checkpoint_dir)
+    sb, scene = world(c)
+    scene.overlays.all_robots = True
+    c.post("/api/sim/step", json={"steps": 3})
+    pol = sb.policies["hamron_tiny"]
+    assert isinstance(pol, HamronPolicy)
+    R, N = sb.sim.R, sb.sim.N
+    keep, att = pol.last_keep, pol.last_attention  # [R, N]: the policy acted on the shown state
+    mask = sb.obs.mask[0]
+    assert keep.shape == (R, N)
+    e = scene.h["edges"]
+    opac = e.batched_opacities.reshape(R, N - 1)
+    scale = e.batched_scales.reshape(R, N - 1, 3)
+    kept = (keep[:, 1:] > 0.5) & mask[:, 1:]
+    dropped = (keep[:, 1:] < 0.5) & mask[:, 1:]
+    assert kept.any() and dropped.any(), "the tiny net should keep some edges and drop others"
+    np.testing.assert_array_equal(opac == 1.0, kept)
+    np.testing.assert_array_equal((opac > 0) & (opac < 1), dropped)
+    assert (scale[~mask[:, 1:]] == 0).all()
+    # Each kept edge joins the robot and the node's entity, and is wider where attention is higher.
+    kind, index = sb.node_kind, sb.node_index
+    pos = e.batched_positions.reshape(R, N - 1, 3)
+    for i, n in zip(*np.nonzero(kept), strict=True):
+        k, j = kind[i, n + 1], index[i, n + 1]
+        other = sb.state.human_pos[0, j] if k == 2 else sb.state.robot_pos[0, j]
+        np.testing.assert_allclose(pos[i, n, :2], (sb.state.robot_pos[0, i] + other) / 2, atol=1e-5)
+        np.testing.assert_allclose(scale[i, n, 0], np.linalg.norm(other - sb.state.robot_pos[0, i]), atol=1e-4)
+    for i in range(R):
+        ks = np.flatnonzero(kept[i])
+        if len(ks) >= 2:
+            order = np.argsort(att[i, 1:][ks])
+            assert np.all(np.diff(scale[i, ks[order], 1]) >= -1e-6)
+    # Hiding the dropped edges; edges only for robots running a learned policy.
+    scene.overlays.hide_dropped = True
+    scene.redraw()
+    opac = e.batched_opacities.reshape(R, N - 1)
+    np.testing.assert_array_equal(opac > 0, kept)
+    c.post("/api/policy", json={"robot": 0, "policy": "orca"})
+    opac = e.batched_opacities.reshape(R, N - 1)
+    assert (opac[0] == 0).all() and (opac[1:] == 1.0).sum() > 0
+
+
+def test_predicted_trajectories_start_at_the_detected_entities(make_client, small_dir):
+    c = make_client("small", policy="straight")
+    sb, scene = world(c)
+    c.post("/api/sim/step", json={"steps": 2})
+    sel = sb.selected
+    N, H = sb.sim.N, sb.sim.cfg.detection.horizon
+    seg = scene.h["pred"].points.reshape(N - 1, H, 2, 3)
+    mask = sb.obs.mask[0, sel]
+    assert mask[1:].any()
+    traj = node_trajectory(sb.obs.nodes[0, sel])  # [N, H+1, 2] robot frame
+    st = sb.state
+    for n in np.flatnonzero(mask[1:]) + 1:
+        k, j = sb.node_kind[sel, n], sb.node_index[sel, n]
+        truth = st.human_pos[0, j] if k == 2 else st.robot_pos[0, j]
+        np.testing.assert_allclose(seg[n - 1, 0, 0, :2], truth, atol=1e-4)  # p0: where it is now
+        # Consecutive segments join, and each step is one dt of the estimated velocity.
+        np.testing.assert_allclose(seg[n - 1, 1:, 0], seg[n - 1, :-1, 1], atol=1e-5)
+        step = np.linalg.norm(traj[n, 1] - traj[n, 0])
+        np.testing.assert_allclose(np.linalg.norm(seg[n - 1, :, 1, :2] - seg[n - 1, :, 0, :2], axis=1), step, atol=1e-4)
+    hidden = ~mask[1:]
+    assert (seg[hidden][..., 2] < 0).all()
+
+
+def test_finished_robots_are_frozen_and_coloured(make_client, small_dir):
+    c = make_client("small", policy="straight")
+    sb, scene = world(c)
+    c.post("/api/sim/step", json={"steps": 200})
+    s = c.get("/api/state").json()
+    assert s["metrics"]["episode_over"]
+    e = scene.h["robots"]
+    for i, rb in enumerate(s["robots"]):
+        assert not rb["active"] or s["metrics"]["t"] == sb.sim.cfg.max_steps
+        if rb["status"] == "arrived":
+            assert tuple(e.batched_colors[i]) == (89, 161, 79) and e.batched_opacities[i] < 1
+            assert np.linalg.norm(np.array(rb["position"]) - np.array(rb["goal"])) < 0.6
+        elif rb["status"].startswith("collided"):
+            assert tuple(e.batched_colors[i]) == (225, 87, 89)
+
+
+# ------------------------------------------------------------------------------- editor
+def test_click_places_an_obstacle_in_the_simulator(make_client):
+    c = make_client("paper_default", policy="orca")
+    sb, scene = world(c)
+    tools = c.app.state.gui.tools
+    tools.set_tool("obstacle")
+    assert tools.sb.scenario.obstacles.random.count == 0  # the draw became fixed entities
+    x, y = free_spot(c.get("/api/state").json(), tools.radius)
+    n0 = sb.sim.O
+    tools.on_click(ray_to(x, y))
+    assert sb.sim.O == n0 + 1
+    np.testing.assert_allclose(sb.state.obstacles[0, -1], (x, y, tools.radius), atol=1e-3)
+    np.testing.assert_allclose(scene.h["obstacles"].batched_positions[-1, :2], (x, y), atol=1e-3)
+    # The same spot again overlaps: refused with a message, the world unchanged.
+    before = sb.state.obstacles.copy()
+    tools.on_click(ray_to(x + 0.05, y))
+    assert "refused" in tools.last_message and "overlaps" in tools.last_message
+    assert "Refused" in c.app.state.gui.editor_md.content
+    np.testing.assert_array_equal(sb.state.obstacles, before)
+    tools.on_click(ray_to(30.0, 0.0))  # outside the arena
+    assert "outside the arena" in tools.last_message
+    np.testing.assert_array_equal(sb.state.obstacles, before)
+    # A ray that never meets the ground does nothing.
+    class Up:
+        ray_origin, ray_direction, client = (0, 0, 5), (0, 0, 1), None
+
+    tools.on_click(Up())
+    np.testing.assert_array_equal(sb.state.obstacles, before)
+
+
+def test_two_click_tools_select_drag_delete(make_client, small_dir):
+    c = make_client("small", policy="orca")
+    sb, scene = world(c)
+    tools = c.app.state.gui.tools
+    tools.set_tool("robot")
+    tools.on_click(ray_to(-4.5, 4.5))
+    assert sb.sim.R == 3 and tools.pending == (-4.5, 4.5)
+    tools.on_click(ray_to(4.5, -4.5))
+    assert sb.sim.R == 4 and scene.h["robots"].batched_positions.shape == (4, 3)
+    np.testing.assert_allclose(sb.state.robot_goal[0, 3], (4.5, -4.5))
+    tools.set_tool("human")
+    tools.on_click(ray_to(0.0, 3.0))  # inside obstacle 0: refused at the first click
+    assert "inside" in tools.last_message and tools.pending is None
+    tools.on_click(ray_to(3.0, 1.0))
+    tools.on_click(ray_to(-3.0, 1.0))
+    assert sb.sim.H == 5
+    tools.set_tool("wall")
+    tools.on_click(ray_to(-1.0, 5.0))
+    tools.on_click(ray_to(1.0, 5.0))
+    assert sb.sim.W == 5
+    np.testing.assert_allclose(sb.state.walls[0, 4], (-1.0, 5.0, 1.0, 5.0))
+    # A wall through a robot is refused.
+    tools.on_click(ray_to(-4.5, -4.0))
+    tools.on_click(ray_to(-4.5, -2.0))
+    assert "refused" in tools.last_message and sb.sim.W == 5
+    # Select the obstacle at (2, -3.5), drag it, delete it.
+    tools.set_tool("select")
+    tools.on_click(ray_to(2.1, -3.4))
+    assert tools.selected == ("obstacle", 1)
+    gizmo = c.app.state.viser.scene.get_handle_by_name("/editor/gizmo")
+    assert gizmo is not None and tuple(gizmo.position[:2]) == pytest.approx((2.0, -3.5))
+    class Drag:  # what the gizmo reports while it is dragged, then on release
+        def __init__(self, phase, xy):
+            self.phase, self.client = phase, None
+            self.target = type("T", (), {"position": np.array([*xy, 0.6])})()
+
+    tools.on_gizmo(Drag("update", (3.0, -4.0)))
+    np.testing.assert_allclose(sb.state.obstacles[0, 1], (2.0, -3.5, 0.4))  # not yet
+    tools.on_gizmo(Drag("end", (3.0, -4.0)))
+    np.testing.assert_allclose(sb.state.obstacles[0, 1], (3.0, -4.0, 0.4))
+    assert tuple(gizmo.position[:2]) == pytest.approx((3.0, -4.0))
+    assert not tools.move_selected(0.2, 3.0)  # onto obstacle 0: refused, stays
+    np.testing.assert_allclose(sb.state.obstacles[0, 1], (3.0, -4.0, 0.4))
+    assert tools.delete_selected() and sb.sim.O == 1
+    # A robot's goal can be dragged too; clicking a robot selects it for the overlays.
+    tools.on_click(ray_to(4.5, 2.9))
+    assert tools.selected == ("robot_goal", 0) and sb.selected == 0
+    assert tools.move_selected(4.0, 1.5)
+    np.testing.assert_allclose(sb.state.robot_goal[0, 0], (4.0, 1.5))
+    tools.clear()
+    assert (sb.sim.O, sb.sim.H, sb.sim.R, sb.sim.W) == (0, 0, 1, 4)
+    tools.randomise(seed=3)
+    assert (sb.sim.O, sb.sim.H, sb.sim.R) == (2, 4, 3)  # the small scenario's counts, drawn anew
+
+
+def test_gui_save_refuses_bad_names_and_shipped_without_confirmation(make_client, scenario_dir):
+    c = make_client("paper_default", policy="orca")
+    gui = c.app.state.gui
+    before = (scenario_dir / "paper_default.json").read_bytes()
+    gui._save("../evil", None, confirmed=False)
+    assert "Refused" in gui.file_md.content and not list(scenario_dir.parent.glob("evil*"))
+    gui._save("paper_default", None, confirmed=False)
+    assert "confirm" in gui.file_md.content
+    assert (scenario_dir / "paper_default.json").read_bytes() == before
+    gui.tools.set_tool("obstacle")
+    gui._save("my_edit", None, confirmed=False)
+    saved = c.get("/api/scenarios/my_edit").json()
+    assert saved["obstacles"]["fixed"] and saved["name"] == "my_edit"
+    assert "my_edit" in gui.load_dd.options

@@ -1,0 +1,28 @@
+"""Every checkpoint shipped in ``checkpoints/NAME/policy.pt`` runs live in the sandbox on the
+default scenario, with its Gumbel-attention edges drawn as its keep mask says. (No checkpoint is
+committed yet: the parameter set is empty until the training lands one.)"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hamron_app.catalog import CHECKPOINT_DIR
+
+SHIPPED_CHECKPOINTS = sorted(p.parent.name for p in CHECKPOINT_DIR.glob("*/policy.pt"))
+
+
+@pytest.mark.parametrize("name", SHIPPED_CHECKPOINTS)
+def test_shipped_checkpoint_runs_live_with_its_attention_edges(make_client, name):
+    c = make_client("paper_default", checkpoints=CHECKPOINT_DIR, policy=name)
+    sb, scene = c.app.state.sandbox, c.app.state.scene
+    assert {r["policy"] for r in c.get("/api/state").json()["robots"]} == {name}
+    scene.overlays.all_robots = True
+    c.post("/api/sim/step", json={"steps": 5})
+    pol = sb.policies[name]
+    R, N = sb.sim.R, sb.sim.N
+    mask = sb.obs.mask[0]
+    kept = (pol.last_keep[:, 1:] > 0.5) & mask[:, 1:] & sb.state.robot_active[0][:, None]
+    opac = scene.h["edges"].batched_opacities.reshape(R, N - 1)
+    np.testing.assert_array_equal(opac == 1.0, kept)
+    s = c.get("/api/state").json()
+    assert s["metrics"]["t"] == 5 or s["metrics"]["episode_over"]
