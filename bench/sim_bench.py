@@ -11,6 +11,7 @@ import argparse
 import os
 import time
 
+import numba
 import numpy as np
 
 from hamron.sim.env import VectorEnv
@@ -59,7 +60,11 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=3.0)
     p.add_argument("--robots", type=int, default=3)
     args = p.parse_args()
-    print(f"paper_default, {args.robots} robots, 15 humans, 15 obstacles, 230-ray LiDAR; load {os.getloadavg()[0]:.2f}, {os.cpu_count()} cpus")
+    wait = os.environ.get("OMP_WAIT_POLICY", "unset (numba's default: spin)")
+    print(
+        f"paper_default, {args.robots} robots, 15 humans, 15 obstacles, 230-ray LiDAR; load {os.getloadavg()[0]:.2f},"
+        f" {os.cpu_count()} cpus, {numba.get_num_threads()} numba threads, OMP_WAIT_POLICY {wait}"
+    )
     print(f"one LiDAR scan (1 robot, 230 rays, call included): {bench_scan() * 1e6:.1f} us")
     print(f"{'E':>5} {'env-steps/s':>12} {'robot-steps/s':>14}")
     for e in (1, 16, 256):

@@ -28,10 +28,10 @@ from hamron.sim.lidar import lidar_scan
 from hamron.sim.observation import STATE_DIM, Observation, lidar_angles, node_dim
 from hamron.sim.scenario import Scenario
 from hamron.sim.social_force import social_force_params, social_force_velocity
-from hamron.sim.spawn import HUMAN_MODES, refresh_human_goals, spawn_robots
+from hamron.sim.spawn import HUMAN_MODES, refresh_human_goals, spawn_humans, spawn_obstacles, spawn_robots
 from hamron.sim.state import RUNNING, State
 
-SPAWN_TRIES = 4000  # candidates per robot before a placement is declared impossible
+SPAWN_TRIES = 4000  # candidates per entity before a placement is declared impossible
 SPAWN_HUMAN_MARGIN = 0.3  # extra berth around humans at spawn: they move (m)
 
 REWARD_TERMS = ("reward/collision", "reward/success", "reward/potential", "reward/prediction")
@@ -138,62 +138,37 @@ class Simulator:
         st.ep_length[envs] = 0.0
         st.ep_intrusions[envs] = 0
         rr, hr = self.cfg.robot.radius, self.cfg.human.radius
-        # Fixed agents' starts and goals, as circles that random obstacles must avoid.
-        keep_clear = [(a.start, rr) for a in sc.robots.fixed] + [(a.goal, rr) for a in sc.robots.fixed]
-        keep_clear += [(a.start, hr) for a in sc.humans.fixed] + [(a.goal, hr) for a in sc.humans.fixed]
-        fixed_agents = np.array([[*p, r] for p, r in keep_clear], dtype=np.float64).reshape(-1, 3)
+        envs64 = envs.astype(np.int64)
+        found = np.empty(m, bool)
 
-        # Obstacles: fixed ones, then random ones clear of walls, agents and earlier obstacles.
-        obst = np.full((m, self.O, 3), -1.0)  # r < 0 marks "not placed yet"
-        nf = len(sc.obstacles.fixed)
+        # Obstacles: fixed ones, then random ones clear of walls, fixed agents and each other.
         for k, o in enumerate(sc.obstacles.fixed):
-            obst[:, k] = (o.x, o.y, o.radius)
+            st.obstacles[envs, k] = (o.x, o.y, o.radius)
+        keep_clear = [(*a.start, rr) for a in sc.robots.fixed] + [(*a.goal, rr) for a in sc.robots.fixed]
+        keep_clear += [(*a.start, hr) for a in sc.humans.fixed] + [(*a.goal, hr) for a in sc.humans.fixed]
         ro = sc.obstacles.random
-        walls = st.walls[envs]
-        for k in range(nf, self.O):
-            radius = rng.uniform(ro.radius_min, ro.radius_max, size=m)
-            blockers = np.concatenate([obst, np.broadcast_to(fixed_agents, (m, *fixed_agents.shape))], 1)
-
-            def propose(rows, K, radius=radius):
-                p = gen.uniform_points(rng, (len(rows), K), self.half, radius[rows, None])
-                return p, p
-
-            def check(rows, s, g, radius=radius, blockers=blockers):
-                return gen.clear_of(s, radius[rows], blockers[rows], walls[rows], gen.MARGIN)
-
-            pos, _, _ = gen.place(propose, check, m, f"obstacle {k}")
-            obst[:, k, :2], obst[:, k, 2] = pos, radius
-        st.obstacles[envs] = obst
+        spawn_obstacles(
+            rng, envs64, st.obstacles, len(sc.obstacles.fixed), ro.radius_min, ro.radius_max,
+            np.array(keep_clear, np.float64).reshape(-1, 3), st.walls, self.half, gen.MARGIN, SPAWN_TRIES, found,
+        )  # fmt: skip
+        if not found.all():
+            raise GenerationError(f"could not place {ro.count} random obstacles clear of each other, the walls and the fixed agents")
 
         # Humans: fixed ones walk back and forth; random ones by the scenario's mode.
-        hpos = np.full((m, self.H, 3), -1.0)  # placed starts as circles
         for k, a in enumerate(sc.humans.fixed):
             st.human_pos[envs, k] = a.start
             st.human_goal[envs, k] = a.goal
             st.human_start[envs, k] = a.start
-            hpos[:, k] = (*a.start, hr)
-        mode = sc.humans.mode
-        robots_fixed = np.array([[*a.start, rr] for a in sc.robots.fixed]).reshape(-1, 3)
-        for k in range(self.n_fixed_humans, self.H):
-            blockers = np.concatenate([obst, hpos, np.broadcast_to(robots_fixed, (m, *robots_fixed.shape))], 1)
-
-            def propose(rows, K):
-                if mode == "static":
-                    p = gen.uniform_points(rng, (len(rows), K), self.half, hr)
-                    return p, p
-                return gen.crossing_points(rng, mode, (len(rows), K), self.half)
-
-            def check(rows, s, g, blockers=blockers):
-                r = np.full(len(rows), hr)
-                return gen.clear_of(s, r, blockers[rows], walls[rows], gen.MARGIN) & gen.clear_of(
-                    g, r, obst[rows], walls[rows], gen.MARGIN
-                )
-
-            s, g, _ = gen.place(propose, check, m, f"human {k}")
-            st.human_pos[envs, k], st.human_goal[envs, k], st.human_start[envs, k] = s, g, s
-            hpos[:, k] = np.concatenate([s, np.full((m, 1), hr)], 1)
+        robots_fixed = np.array([[*a.start, rr] for a in sc.robots.fixed], np.float64).reshape(-1, 3)
+        spawn_humans(
+            rng, envs64, self.human_mode, self.n_fixed_humans, st.human_pos, st.human_goal, st.human_start,
+            st.human_radius, st.obstacles, robots_fixed, st.walls, self.half, gen.CIRCLE_MARGIN, gen.MARGIN,
+            SPAWN_TRIES, found,
+        )  # fmt: skip
+        if not found.all():
+            raise GenerationError(f"could not place the {sc.humans.count} random humans ({sc.humans.mode}) clear of obstacles, walls and each other")
         st.human_speed[envs] = self.cfg.human.pref_speed
-        if mode == "static":
+        if sc.humans.mode == "static":
             st.human_speed[envs, self.n_fixed_humans :] = 0.0
 
         # Robots: fixed ones, then random ones clear of everything placed so far.

@@ -124,3 +124,95 @@ def refresh_human_goals(rng, mode, n_fixed, pos, goal, start, speed, radius, obs
                         break
             goal[e, h, 0], goal[e, h, 1] = nx, ny
             start[e, h, 0], start[e, h, 1] = old_x, old_y
+
+
+@nb.njit(cache=True)
+def _clear_of_circles(px, py, r, margin, circles, count):
+    """Clear of the first ``count`` circles (x, y, radius) of ``circles``."""
+    for c in range(count):
+        if _norm(px - circles[c, 0], py - circles[c, 1]) < circles[c, 2] + r + margin:
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def spawn_obstacles(rng, envs, obstacles, n_fixed, radius_min, radius_max, keep_clear, walls, half, margin,
+                    tries, found):
+    """Draw the random obstacles ``n_fixed..O-1`` of each env in ``envs``, in place.
+
+    Each is clear of the walls, of the obstacles before it and of ``keep_clear [F, 3]`` (fixed
+    agents' starts and goals). found [len(envs)] is False where some obstacle found no place.
+    """
+    for m in range(envs.shape[0]):
+        e = envs[m]
+        found[m] = True
+        for k in range(n_fixed, obstacles.shape[1]):
+            r = rng.uniform(radius_min, radius_max)
+            lim = half - r
+            ok = False
+            for _ in range(tries):
+                x, y = rng.uniform(-lim, lim), rng.uniform(-lim, lim)
+                if (_clear_of_static(x, y, r, margin, obstacles[e, :k], walls[e])
+                        and _clear_of_circles(x, y, r, margin, keep_clear, keep_clear.shape[0])):
+                    ok = True
+                    break
+            if not ok:
+                found[m] = False
+                break
+            obstacles[e, k, 0], obstacles[e, k, 1], obstacles[e, k, 2] = x, y, r
+
+
+@nb.njit(cache=True)
+def spawn_humans(rng, envs, mode, n_fixed, pos, goal, start, radius, obstacles, keep_clear, walls, half, inset,
+                 margin, tries, found):
+    """Draw start and goal of the random humans ``n_fixed..H-1`` of each env in ``envs``.
+
+    Circle crossing: start on the circle of radius half - inset (jittered by up to 0.3 m), goal
+    at the opposite point; square crossing: start on one side, goal on the opposite one; static:
+    goal = start anywhere. Starts keep clear of obstacles, walls, earlier humans and
+    ``keep_clear [F, 3]`` (fixed robots' starts); goals of obstacles and walls.
+    """
+    rc = half - inset
+    for m in range(envs.shape[0]):
+        e = envs[m]
+        found[m] = True
+        for k in range(n_fixed, pos.shape[1]):
+            r = radius[e, k]
+            ok = False
+            for _ in range(tries):
+                if mode == CIRCLE_CROSSING:
+                    th = rng.uniform(-math.pi, math.pi)
+                    c, s = math.cos(th), math.sin(th)
+                    sx, sy = rc * c + rng.uniform(-0.3, 0.3), rc * s + rng.uniform(-0.3, 0.3)
+                    gx, gy = -rc * c + rng.uniform(-0.3, 0.3), -rc * s + rng.uniform(-0.3, 0.3)
+                elif mode == SQUARE_CROSSING:
+                    side = 1.0 if rng.random() < 0.5 else -1.0
+                    a, b = rng.uniform(-rc, rc), rng.uniform(-rc, rc)
+                    if rng.random() < 0.5:  # left <-> right
+                        sx, sy, gx, gy = side * rc, a, -side * rc, b
+                    else:  # bottom <-> top
+                        sx, sy, gx, gy = a, side * rc, b, -side * rc
+                else:  # standing
+                    lim = half - r
+                    sx, sy = rng.uniform(-lim, lim), rng.uniform(-lim, lim)
+                    gx, gy = sx, sy
+                if not _clear_of_static(sx, sy, r, margin, obstacles[e], walls[e]):
+                    continue
+                if not _clear_of_static(gx, gy, r, margin, obstacles[e], walls[e]):
+                    continue
+                if not _clear_of_circles(sx, sy, r, margin, keep_clear, keep_clear.shape[0]):
+                    continue
+                clear = True
+                for j in range(k):
+                    if _norm(sx - pos[e, j, 0], sy - pos[e, j, 1]) < radius[e, j] + r + margin:
+                        clear = False
+                        break
+                if clear:
+                    ok = True
+                    break
+            if not ok:
+                found[m] = False
+                break
+            pos[e, k, 0], pos[e, k, 1] = sx, sy
+            goal[e, k, 0], goal[e, k, 1] = gx, gy
+            start[e, k, 0], start[e, k, 1] = sx, sy

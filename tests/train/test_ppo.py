@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 import torch
 
-from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, CheckpointError, load_checkpoint_policy, read_checkpoint
+from hamron.policy.checkpoint import (
+    POLICY_FILE,
+    TRAINING_FILE,
+    CheckpointError,
+    load_checkpoint_policy,
+    read_checkpoint,
+)
 from hamron.train.config import TrainConfig
 from hamron.train.ppo import Trainer, gae
 from tests.helpers import make_scenario
