@@ -1,6 +1,5 @@
 """Every checkpoint shipped in ``checkpoints/NAME/policy.pt`` runs live in the sandbox on the
-default scenario, with its Gumbel-attention edges drawn as its keep mask says. (No checkpoint is
-committed yet: the parameter set is empty until the training lands one.)"""
+default scenario, with its Gumbel-attention edges drawn as its keep mask says."""
 
 from __future__ import annotations
 
@@ -9,6 +8,11 @@ import pytest
 from hamron_app.catalog import CHECKPOINT_DIR
 
 SHIPPED_CHECKPOINTS = sorted(p.parent.name for p in CHECKPOINT_DIR.glob("*/policy.pt"))
+
+
+def test_a_hamron_checkpoint_is_shipped():
+    # The sandbox's default policy; without it the parametrised test below would run nothing.
+    assert any(name.startswith("hamron") for name in SHIPPED_CHECKPOINTS)
 
 
 @pytest.mark.parametrize("name", SHIPPED_CHECKPOINTS)
