@@ -28,14 +28,10 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from hamron_app.shots import CHROMIUM  # noqa: E402
+from hamron_app.shots import CHROMIUM_ARGS as ARGS  # noqa: E402
 
 from hamron.sim.scenario import Scenario  # noqa: E402
-
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]  # fmt: skip
 
 
 def bench_scenario() -> Scenario:

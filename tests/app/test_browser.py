@@ -14,15 +14,11 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from hamron_app.shots import CHROMIUM, CHROMIUM_ARGS
 
 from .conftest import SHIPPED, free_port
 
-CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]  # fmt: skip
 CONNECT_TIMEOUT_MS = 90_000
 
 
