@@ -11,8 +11,7 @@ Episodes run in evaluation's ``remove`` end mode: a robot that arrives or collid
 world (other robots' sensors stop seeing it) and is drawn faded where it finished, with its
 status. The episode ends when every robot is finished or at ``max_steps``; then playback pauses
 on the final frame (or, with ``loop`` on, the next episode starts with the next seed). The
-simulator core auto-resets a finished environment inside ``step``; :class:`SandboxSimulator`
-holds that reset back so that the final frame can be shown.
+simulator runs with ``auto_reset=False`` so that the final frame can be shown.
 
 Actions are computed one step ahead: right after a reset or a step, each policy acts on the
 observation of the state now shown, so the attention edges drawn are the ones the policy used
@@ -57,24 +56,6 @@ COLLISIONS = (COLLISION_HUMAN, COLLISION_ROBOT, COLLISION_OBSTACLE, COLLISION_WA
 STATUS_TEXT = {RUNNING: "running", SUCCESS: "arrived", TIMEOUT: "timeout"} | {
     c: "collided (" + OUTCOME_NAMES[c].removeprefix("collision_") + ")" for c in COLLISIONS
 }
-
-
-class SandboxSimulator(Simulator):
-    """The core simulator, except that a finished episode is not auto-reset inside ``step``:
-    the returned state is the final one (every robot finished, or ``t == max_steps``)."""
-
-    _hold = False
-
-    def step(self, state, action, rng):
-        self._hold = True
-        try:
-            return super().step(state, action, rng)
-        finally:
-            self._hold = False
-
-    def _reset_envs(self, st, envs, rng) -> None:
-        if not self._hold:
-            super()._reset_envs(st, envs, rng)
 
 
 def sandbox_scenario(sc: Scenario) -> Scenario:
@@ -179,7 +160,7 @@ class Sandbox:
         old_specs = getattr(self, "policy_specs", [])
         old_cfg = self.sim.cfg if hasattr(self, "sim") else None
         self.scenario = scenario
-        self.sim = SandboxSimulator(sandbox_scenario(scenario), 1)
+        self.sim = Simulator(sandbox_scenario(scenario), 1, auto_reset=False)
         fresh = old_cfg != self.sim.cfg  # policies hold the simulator settings: rebuild if they changed
         R = self.sim.R
         if keep_policies:
@@ -548,4 +529,4 @@ class Sandbox:
             }
 
 
-__all__ = ["Sandbox", "SandboxSimulator", "WorldSnapshot", "sandbox_scenario"]
+__all__ = ["Sandbox", "WorldSnapshot", "sandbox_scenario"]

@@ -63,12 +63,15 @@ def border_walls(half: float) -> np.ndarray:
 class Simulator:
     """Steps E environments of one scenario. Holds only constants; all state is in ``State``."""
 
-    def __init__(self, scenario: Scenario, num_envs: int = 1):
+    def __init__(self, scenario: Scenario, num_envs: int = 1, auto_reset: bool = True):
+        """``auto_reset=False`` leaves a finished environment as it ended (``env_done`` set, the
+        returned observation its last one) for callers that show the end, like the sandbox."""
         if num_envs < 1:
             raise ValueError("num_envs must be >= 1")
         self.scenario = scenario
         self.cfg = scenario.sim
         self.num_envs = num_envs
+        self.auto_reset = auto_reset
         self.R, self.H, self.O = scenario.num_robots, scenario.num_humans, scenario.num_obstacles
         self.N = self.R + self.H
         self.C = self.O + self.H + self.R  # circle bodies: obstacles, humans, robots
@@ -279,6 +282,7 @@ class Simulator:
         if env_done.any():
             idx = np.flatnonzero(env_done)
             final_obs = obs.index(idx).copy()
+        if env_done.any() and self.auto_reset:
             self._reset_envs(st, idx, rng)
             sub_obs, _ = self._observe(st, idx)
             for name in ("lidar", "state", "nodes", "mask", "active"):

@@ -231,3 +231,15 @@ def test_every_shipped_scenario_steps_200_steps_without_nan(name):
         assert (obs.lidar >= 0).all() and (obs.lidar <= sc.sim.lidar.max_range + 1e-6).all()
         assert (np.abs(env.state.human_pos) < sc.arena_size / 2).all()  # nobody leaves the arena
     assert RUNNING == 0
+
+
+def test_without_auto_reset_the_final_state_stays():
+    sc = make_scenario(robots=[((-4.0, 0.0), (4.0, 0.0))], max_steps=3)
+    sim = Simulator(sc, 1, auto_reset=False)
+    rng = np.random.default_rng(0)
+    st, _ = sim.reset(rng)
+    for _ in range(3):
+        st, out = sim.step(st, np.broadcast_to(FORWARD, (1, 1, 2)).copy(), rng)
+    assert out.env_done[0] and st.t[0] == 3 and not out.reset_agents.any()
+    np.testing.assert_allclose(st.robot_pos[0, 0], [-4.0 + 3 * 0.25, 0.0])
+    np.testing.assert_allclose(out.obs.state[0, 0, 5:7], st.robot_pos[0, 0], atol=1e-6)  # the last observation
