@@ -33,6 +33,7 @@ from hamron.sim.state import RUNNING, State
 
 SPAWN_TRIES = 4000  # candidates per entity before a placement is declared impossible
 SPAWN_HUMAN_MARGIN = 0.3  # extra berth around humans at spawn: they move (m)
+LAYOUT_TRIES = 20  # fresh layouts an environment may draw before a scenario is declared impossible
 
 REWARD_TERMS = ("reward/collision", "reward/success", "reward/potential", "reward/prediction")
 
@@ -130,19 +131,40 @@ class Simulator:
         )
 
     def _reset_envs(self, st: State, envs: np.ndarray, rng: np.random.Generator) -> None:
-        """Draw a new episode for environments ``envs`` in place."""
-        sc, m = self.scenario, len(envs)
+        """Draw a new episode for environments ``envs`` in place. A layout in which some entity
+        finds no free spot (rare, e.g. obstacles fencing off a human's start) is redrawn whole for
+        those environments; only a scenario that fails ``LAYOUT_TRIES`` fresh layouts in a row
+        raises :class:`GenerationError`, so a long training run cannot die of one unlucky draw."""
         st.t[envs] = 0
-        st.robot_active[envs] = True
         st.robot_vel[envs] = 0.0
         st.human_vel[envs] = 0.0
         st.seen[envs] = False
         st.ep_steps[envs] = 0
         st.ep_length[envs] = 0.0
         st.ep_intrusions[envs] = 0
+        pending = envs
+        for _ in range(LAYOUT_TRIES):
+            failed, reason = self._draw_layout(st, pending, rng)
+            if not failed.any():
+                return
+            pending = pending[failed]
+        raise GenerationError(f"{reason} (in {LAYOUT_TRIES} fresh layouts)")
+
+    def _draw_layout(self, st: State, envs: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, str]:
+        """Obstacles, humans, then robots for ``envs``; returns which of them failed (a bool per
+        env; a failed env's layout is left half-drawn) and the first failing stage's reason."""
+        sc, m = self.scenario, len(envs)
         rr, hr = self.cfg.robot.radius, self.cfg.human.radius
         envs64 = envs.astype(np.int64)
         found = np.empty(m, bool)
+        failed = np.zeros(m, bool)
+        reason = ""
+
+        def note(ok: np.ndarray, why: str) -> None:
+            nonlocal reason
+            if not ok.all() and not failed.any():
+                reason = why
+            failed[~ok] = True
 
         # Obstacles: fixed ones, then random ones clear of walls, fixed agents and each other.
         for k, o in enumerate(sc.obstacles.fixed):
@@ -154,8 +176,7 @@ class Simulator:
             rng, envs64, st.obstacles, len(sc.obstacles.fixed), ro.radius_min, ro.radius_max,
             np.array(keep_clear, np.float64).reshape(-1, 3), st.walls, self.half, gen.MARGIN, SPAWN_TRIES, found,
         )  # fmt: skip
-        if not found.all():
-            raise GenerationError(f"could not place {ro.count} random obstacles clear of each other, the walls and the fixed agents")
+        note(found, f"could not place {ro.count} random obstacles clear of each other, the walls and the fixed agents")
 
         # Humans: fixed ones walk back and forth; random ones by the scenario's mode.
         for k, a in enumerate(sc.humans.fixed):
@@ -168,8 +189,7 @@ class Simulator:
             st.human_radius, st.obstacles, robots_fixed, st.walls, self.half, gen.CIRCLE_MARGIN, gen.MARGIN,
             SPAWN_TRIES, found,
         )  # fmt: skip
-        if not found.all():
-            raise GenerationError(f"could not place the {sc.humans.count} random humans ({sc.humans.mode}) clear of obstacles, walls and each other")
+        note(found, f"could not place the {sc.humans.count} random humans ({sc.humans.mode}) clear of obstacles, walls and each other")
         st.human_speed[envs] = self.cfg.human.pref_speed
         if sc.humans.mode == "static":
             st.human_speed[envs, self.n_fixed_humans :] = 0.0
@@ -180,18 +200,19 @@ class Simulator:
             st.robot_goal[envs, k] = a.goal
         st.robot_active[envs] = False  # as "placed": random robots avoid only those already placed
         st.robot_active[envs, : self.n_fixed_robots] = True
-        rows_e = np.repeat(envs, self.R - self.n_fixed_robots)
-        rows_k = np.tile(np.arange(self.n_fixed_robots, self.R), m)
-        if not self._spawn(st, rows_e, rows_k, rng).all():
-            raise GenerationError(
-                "could not place the robots: no start and goal at least"
-                f" {self.cfg.robot.min_goal_distance} m apart clear of obstacles and walls"
-                " (too crowded, or the arena is too small for robot.min_goal_distance)"
-            )
+        n_random = self.R - self.n_fixed_robots
+        ok_robots = self._spawn(st, np.repeat(envs, n_random), np.tile(np.arange(self.n_fixed_robots, self.R), m), rng)
+        note(
+            ok_robots.reshape(m, n_random).all(1),
+            "could not place the robots: no start and goal at least"
+            f" {self.cfg.robot.min_goal_distance} m apart clear of obstacles and walls"
+            " (too crowded, or the arena is too small for robot.min_goal_distance)",
+        )
         st.robot_active[envs] = True
         d = st.robot_goal[envs] - st.robot_pos[envs]
         st.robot_yaw[envs] = np.arctan2(d[..., 1], d[..., 0])
         st.goal_dist[envs] = np.linalg.norm(d, axis=-1)
+        return failed, reason
 
     def _spawn(self, st: State, rows_e: np.ndarray, rows_k: np.ndarray, rng) -> np.ndarray:
         """Draw starts and goals for robots ``rows_k`` in envs ``rows_e``; the placed robots are

@@ -85,5 +85,5 @@ def test_unknown_scenario_lists_known():
 def test_infeasible_generation_is_an_error_not_a_hang():
     # Passes the area bound, but a 5 m arena has no two points 8 m apart (min_goal_distance).
     sc = Scenario.model_validate({"name": "tight", "arena_size": 5.0, "robots": {"count": 1}})
-    with pytest.raises(GenerationError, match="min_goal_distance"):
+    with pytest.raises(GenerationError, match=r"min_goal_distance.*in 20 fresh layouts"):
         Simulator(sc, 2).reset(np.random.default_rng(0))

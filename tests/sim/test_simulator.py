@@ -202,20 +202,51 @@ def test_determinism_same_seed_same_trajectory_different_seed_differs():
     assert not np.allclose(a, c)
 
 
+def assert_spawn_clear(st, radius=0.3):
+    """Robots, their goals and humans clear of obstacles; robots clear of each other and of humans."""
+    rp, hp, ob = st.robot_pos, st.human_pos, st.obstacles
+    R = rp.shape[1]
+    d_ro = np.linalg.norm(rp[:, :, None] - ob[:, None, :, :2], axis=-1) - ob[:, None, :, 2] - radius
+    d_ho = np.linalg.norm(hp[:, :, None] - ob[:, None, :, :2], axis=-1) - ob[:, None, :, 2] - radius
+    d_gr = np.linalg.norm(st.robot_goal[:, :, None] - ob[:, None, :, :2], axis=-1) - ob[:, None, :, 2] - radius
+    d_rr = np.linalg.norm(rp[:, :, None] - rp[:, None], axis=-1) + np.eye(R) * 99 - 2 * radius
+    d_rh = np.linalg.norm(rp[:, :, None] - hp[:, None], axis=-1) - 2 * radius
+    for d in (d_ro, d_ho, d_gr, d_rr, d_rh):
+        assert (d > 0).all()
+
+
 def test_spawns_do_not_overlap():
     sc = load_scenario("paper_default").with_robots(10)
     sim = Simulator(sc, 64)
     st, _ = sim.reset(np.random.default_rng(0))
-    rp, hp, ob = st.robot_pos, st.human_pos, st.obstacles
-    d_ro = np.linalg.norm(rp[:, :, None] - ob[:, None, :, :2], axis=-1) - ob[:, None, :, 2] - 0.3
-    d_ho = np.linalg.norm(hp[:, :, None] - ob[:, None, :, :2], axis=-1) - ob[:, None, :, 2] - 0.3
-    d_gr = np.linalg.norm(st.robot_goal[:, :, None] - ob[:, None, :, :2], axis=-1) - ob[:, None, :, 2] - 0.3
-    d_rr = np.linalg.norm(rp[:, :, None] - rp[:, None], axis=-1) + np.eye(10) * 99 - 0.6
-    d_rh = np.linalg.norm(rp[:, :, None] - hp[:, None], axis=-1) - 0.6
-    for d in (d_ro, d_ho, d_gr, d_rr, d_rh):
-        assert (d > 0).all()
-    assert (np.abs(rp) <= 6 - 0.3).all()
-    assert (np.linalg.norm(st.robot_goal - rp, axis=-1) >= 8.0).all()
+    assert_spawn_clear(st)
+    assert (np.abs(st.robot_pos) <= 6 - 0.3).all()
+    assert (np.linalg.norm(st.robot_goal - st.robot_pos, axis=-1) >= 8.0).all()
+
+
+def test_an_unlucky_layout_is_redrawn_not_raised(monkeypatch):
+    # A draw in which one environment's humans find no free spot (it happened once in 3M training
+    # steps on paper_default) must cost that environment a fresh layout, not end the run.
+    import hamron.sim.simulator as simulator
+
+    real, calls = simulator.spawn_humans, []
+
+    def unlucky_once(rng, envs, *args):
+        real(rng, envs, *args)
+        calls.append(envs.tolist())
+        if len(calls) == 1:
+            args[-1][1] = False  # found[1]: env 1 failed
+
+    sc = load_scenario("paper_default")
+    lucky, _ = Simulator(sc, 4).reset(np.random.default_rng(0))
+    monkeypatch.setattr(simulator, "spawn_humans", unlucky_once)
+    st, _ = Simulator(sc, 4).reset(np.random.default_rng(0))
+    assert calls == [[0, 1, 2, 3], [1]]  # only env 1 drew again
+    assert_spawn_clear(st)
+    others = [0, 2, 3]
+    for field in ("obstacles", "human_pos", "robot_pos", "robot_goal"):
+        np.testing.assert_array_equal(getattr(st, field)[others], getattr(lucky, field)[others])
+    assert not np.allclose(st.obstacles[1], lucky.obstacles[1])  # a new layout, obstacles too
 
 
 @pytest.mark.parametrize("name", list_scenarios())
