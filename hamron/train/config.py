@@ -21,9 +21,9 @@ class TrainConfig(BaseModel):
     rollout_steps: int = Field(64, ge=2, description="Steps T collected per environment between updates.")
     chunk_len: int = Field(16, ge=1, description="Length of the GRU sequences the update trains on (divides T).")
     num_minibatches: int = Field(4, ge=1, description="Minibatches per epoch.")
-    update_epochs: int = Field(3, ge=1, description="Passes over each rollout.")
+    update_epochs: int = Field(4, ge=1, description="Passes over each rollout (4 learnt more per step than 3 on paper_default).")
 
-    learning_rate: float = Field(5e-4, gt=0, description="Adam learning rate.")
+    learning_rate: float = Field(8e-4, gt=0, description="Adam learning rate (initial, when annealed).")
     anneal_lr: bool = Field(True, description="Anneal the learning rate linearly to 0 over the budget.")
     gamma: float = Field(0.99, gt=0, le=1, description="Discount factor.")
     gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
