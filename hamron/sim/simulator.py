@@ -158,13 +158,12 @@ class Simulator:
         envs64 = envs.astype(np.int64)
         found = np.empty(m, bool)
         failed = np.zeros(m, bool)
-        reason = ""
+        reasons: list[str] = []
 
         def note(ok: np.ndarray, why: str) -> None:
-            nonlocal reason
-            if not ok.all() and not failed.any():
-                reason = why
             failed[~ok] = True
+            if not ok.all():
+                reasons.append(why)
 
         # Obstacles: fixed ones, then random ones clear of walls, fixed agents and each other.
         for k, o in enumerate(sc.obstacles.fixed):
@@ -212,7 +211,7 @@ class Simulator:
         d = st.robot_goal[envs] - st.robot_pos[envs]
         st.robot_yaw[envs] = np.arctan2(d[..., 1], d[..., 0])
         st.goal_dist[envs] = np.linalg.norm(d, axis=-1)
-        return failed, reason
+        return failed, reasons[0] if reasons else ""
 
     def _spawn(self, st: State, rows_e: np.ndarray, rows_k: np.ndarray, rng) -> np.ndarray:
         """Draw starts and goals for robots ``rows_k`` in envs ``rows_e``; the placed robots are
