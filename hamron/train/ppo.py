@@ -121,10 +121,12 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path, scenario: Scenario | None = None, net_config: HamronNetConfig | None = None, recorder=None):
         self.cfg = cfg
         self.run_dir = Path(run_dir)
-        torch.set_num_threads(cfg.threads)
         # The simulator's kernels share the cores with torch: oversubscribed OpenMP threads
-        # spin against each other (DESIGN.md), so numba gets the same thread budget.
+        # spin against each other (DESIGN.md), so numba gets the same thread budget. Numba
+        # first: launching its OpenMP layer resets the process-wide OpenMP thread count, which
+        # would undo torch's setting when torch's pool already exists.
         numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
+        torch.set_num_threads(cfg.threads)
         self.device = resolve_device(cfg.device)
         if scenario is None:
             scenario = load_scenario(cfg.scenario)

@@ -1,5 +1,9 @@
 """IPPO: GAE against a hand computation, checkpoints, exact resume, a learning test."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -115,3 +119,22 @@ def test_recording_holds_the_scalars_the_trainer_computed(tmp_path):
         np.testing.assert_allclose([v for _, v in got], [v for _, v in expect], rtol=1e-6)
     paths = entity_paths(tmp_path / "train.rrd")
     assert any(p.startswith("/eval/step_") or p.startswith("eval/step_") for p in paths)  # world frames drawn
+
+
+def test_trainer_keeps_the_torch_thread_count_it_was_given(tmp_path):
+    # In a fresh process whose torch thread pool already exists (as after any earlier torch
+    # work), building a Trainer launches numba's OpenMP layer, which once reset the
+    # process-wide thread count behind torch's back: a 1-thread run then used 2 threads.
+    code = (
+        "import sys, torch\n"
+        "torch.relu(torch.rand(512, 512))\n"
+        "from hamron.train.config import TrainConfig\n"
+        "from hamron.train.ppo import Trainer\n"
+        "Trainer(TrainConfig(num_envs=1, rollout_steps=4, chunk_len=2, threads=1), sys.argv[1])\n"
+        "print(torch.get_num_threads())\n"
+    )
+    env = dict(os.environ, NUMBA_NUM_THREADS="2")
+    env.pop("OMP_NUM_THREADS", None)
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1] == "1"
