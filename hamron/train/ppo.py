@@ -254,7 +254,7 @@ class Trainer:
             if cfg.precision == "bfloat16"
             else contextlib.nullcontext()
         )
-        stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")}
+        stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm")}
         self.net.train()
         for _epoch in range(cfg.update_epochs):
             order = self.shuffle_rng.permutation(n_seq)
@@ -289,7 +289,7 @@ class Trainer:
                 loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)
+                grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)  # before clipping
                 self.opt.step()
                 with torch.no_grad():
                     stats["policy_loss"].append(pg_loss.item())
@@ -297,6 +297,7 @@ class Trainer:
                     stats["entropy"].append(ent.item())
                     stats["approx_kl"].append(wmean((ratio - 1) - logratio).item())
                     stats["clipfrac"].append(wmean(((ratio - 1).abs() > cfg.clip_coef).float()).item())
+                    stats["grad_norm"].append(grad_norm.item())
             if cfg.target_kl is not None and np.mean(stats["approx_kl"][-cfg.num_minibatches :]) > cfg.target_kl:
                 break
         self.update += 1

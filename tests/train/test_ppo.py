@@ -112,7 +112,7 @@ def test_recording_holds_the_scalars_the_trainer_computed(tmp_path):
     rec.close()
     back = read_scalars(tmp_path / "train.rrd")
     assert len(logged) == t.update == 4
-    for name in ("charts/SPS", "losses/policy_loss", "losses/approx_kl", "reward/potential", "charts/learning_rate"):
+    for name in ("charts/SPS", "losses/policy_loss", "losses/approx_kl", "losses/grad_norm", "reward/potential", "charts/learning_rate"):
         expect = [(s, v[name]) for s, v in logged]
         got = back[name]
         assert [s for s, _ in got] == [s for s, _ in expect]
