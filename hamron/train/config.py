@@ -21,14 +21,17 @@ class TrainConfig(BaseModel):
     rollout_steps: int = Field(64, ge=2, description="Steps T collected per environment between updates.")
     chunk_len: int = Field(16, ge=1, description="Length of the GRU sequences the update trains on (divides T).")
     num_minibatches: int = Field(4, ge=1, description="Minibatches per epoch.")
-    update_epochs: int = Field(4, ge=1, description="Passes over each rollout (4 learnt more per step than 3 on paper_default).")
+    update_epochs: int = Field(3, ge=1, description="Passes over each rollout (3 without value clipping beat 4 with it on paper_default, at 3/4 of the cost).")
 
     learning_rate: float = Field(8e-4, gt=0, description="Adam learning rate (initial, when annealed).")
     anneal_lr: bool = Field(True, description="Anneal the learning rate linearly to 0 over the budget.")
     gamma: float = Field(0.99, gt=0, le=1, description="Discount factor.")
     gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
     clip_coef: float = Field(0.2, gt=0, description="PPO surrogate clipping.")
-    clip_vloss: bool = Field(True, description="Clip the value loss around the rollout's values.")
+    clip_vloss: bool = Field(
+        False,
+        description="Clip the value loss around the rollout's values (by clip_coef). Off: on paper_default, whose returns reach about 10, two of four seeds stalled with it on and none without.",
+    )
     vf_coef: float = Field(0.5, ge=0, description="Value loss coefficient.")
     ent_coef: float = Field(0.0, ge=0, description="Entropy bonus coefficient.")
     max_grad_norm: float = Field(0.5, gt=0, description="Gradient-norm clipping.")
