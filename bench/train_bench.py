@@ -2,7 +2,12 @@
 
 Simulation + inference + update, measured over a few updates after a warm-up one, with the
 default TrainConfig unless overridden. Prints the split between rollout (simulate + infer) and
-update. Run: ``python bench/train_bench.py [--updates 3] [--num-envs 32] [--threads 1] ...``.
+update. ``--baseline`` times a second configuration in the same process, alternating update by
+update (the host's speed drifts by a third from hour to hour, so separate runs compare badly),
+and prints the ratio. Run::
+
+    python bench/train_bench.py [--updates 3] [--threads 2] [--num-envs 64] ...
+    python bench/train_bench.py --threads 2 --baseline num_envs=32,rollout_steps=64,update_epochs=3,num_minibatches=4
 """
 
 from __future__ import annotations
@@ -15,37 +20,80 @@ import time
 from hamron.train.config import TrainConfig
 from hamron.train.ppo import Trainer
 
+FIELDS = ("num_envs", "rollout_steps", "chunk_len", "update_epochs", "num_minibatches", "threads")
+
+
+def parse_overrides(text: str) -> dict[str, object]:
+    """'num_envs=32,update_epochs=3' -> TrainConfig field overrides (validated by TrainConfig)."""
+    out: dict[str, object] = {}
+    for item in filter(None, text.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or key.strip() not in TrainConfig.model_fields:
+            raise SystemExit(f"--baseline: '{item}' is not FIELD=VALUE with a TrainConfig field")
+        if key.strip() == "threads":  # thread counts are process-wide: both would run on the last one set
+            raise SystemExit("--baseline: threads cannot differ within one process; use --threads for both")
+        out[key.strip()] = value.strip()
+    return out
+
+
+class Timed:
+    """One trainer and the time its rollouts and updates took."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str):
+        self.cfg, self.tr = cfg, Trainer(cfg, run_dir)
+        self.tr.collect()
+        self.tr.learn()  # warm-up: compilation, allocator
+        self.t_col = self.t_up = 0.0
+        self.steps = 0
+
+    def one_update(self) -> None:
+        t0 = time.perf_counter()
+        self.tr.collect()
+        t1 = time.perf_counter()
+        self.tr.learn()
+        t2 = time.perf_counter()
+        self.t_col += t1 - t0
+        self.t_up += t2 - t1
+        self.steps += self.tr.batch_steps
+
+    @property
+    def end_to_end(self) -> float:
+        return self.steps / (self.t_col + self.t_up)
+
+    def report(self, label: str) -> None:
+        c, tr = self.cfg, self.tr
+        print(
+            f"{label}: {tr.R} robots x {tr.E} envs, T={c.rollout_steps}, epochs={c.update_epochs} x {c.num_minibatches} minibatches,"
+            f" {c.precision}, threads={c.threads}; {tr.net.num_parameters():,} parameters"
+        )
+        print(f"  rollout (simulate + infer): {self.steps / self.t_col:,.0f} robot-steps/s   update: {self.steps / self.t_up:,.0f} robot-steps/s")
+        print(f"  end-to-end: {self.end_to_end:,.0f} robot-steps/s (target >= 5,000)")
+
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--updates", type=int, default=3)
     p.add_argument("--robots", type=int, default=3)
-    for name in ("num_envs", "rollout_steps", "chunk_len", "update_epochs", "num_minibatches", "threads"):
+    for name in FIELDS:
         p.add_argument("--" + name.replace("_", "-"), type=int, default=None)
     p.add_argument("--precision", default=None)
+    p.add_argument("--baseline", default=None, help="FIELD=VALUE,... : a second configuration (the first's settings plus these), timed alternately")
     args = p.parse_args()
-    over = {k: v for k, v in vars(args).items() if k not in ("updates", "robots") and v is not None}
+    over = {k: getattr(args, k) for k in (*FIELDS, "precision") if getattr(args, k) is not None}
     cfg = TrainConfig(robots=args.robots, total_steps=10**9, **over)
+    base_cfg = None if args.baseline is None else TrainConfig.model_validate(cfg.model_dump() | parse_overrides(args.baseline))
     with tempfile.TemporaryDirectory() as tmp:
-        tr = Trainer(cfg, tmp)
-        tr.collect()
-        tr.learn()  # warm-up: compilation, allocator
-        t_col = t_up = 0.0
+        runs = {"this": Timed(cfg, os.path.join(tmp, "a"))}
+        if base_cfg is not None:
+            runs["baseline"] = Timed(base_cfg, os.path.join(tmp, "b"))
         for _ in range(args.updates):
-            t0 = time.perf_counter()
-            tr.collect()
-            t1 = time.perf_counter()
-            tr.learn()
-            t2 = time.perf_counter()
-            t_col += t1 - t0
-            t_up += t2 - t1
-    n = args.updates * tr.batch_steps
-    print(
-        f"paper_default, {tr.R} robots x {tr.E} envs, T={cfg.rollout_steps}, epochs={cfg.update_epochs},"
-        f" {cfg.precision}, threads={cfg.threads}; {tr.net.num_parameters():,} parameters; load {os.getloadavg()[0]:.2f}"
-    )
-    print(f"rollout (simulate + infer): {n / t_col:,.0f} robot-steps/s   update: {n / t_up:,.0f} robot-steps/s")
-    print(f"end-to-end: {n / (t_col + t_up):,.0f} robot-steps/s (target >= 5,000)")
+            for timed in runs.values():
+                timed.one_update()
+    print(f"paper_default; load {os.getloadavg()[0]:.2f}")
+    for label, timed in runs.items():
+        timed.report(label)
+    if "baseline" in runs:
+        print(f"end-to-end ratio this / baseline: {runs['this'].end_to_end / runs['baseline'].end_to_end:.2f}x")
 
 
 if __name__ == "__main__":

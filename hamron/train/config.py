@@ -17,11 +17,19 @@ class TrainConfig(BaseModel):
     device: str = Field("cpu", description="Torch device: 'cpu', 'cuda' or 'auto' (a GPU when present).")
     threads: int = Field(1, ge=1, description="Torch CPU threads (1 avoids slow small ops on a busy machine).")
 
-    num_envs: int = Field(32, ge=1, description="Parallel environments E; agents per rollout step = E x robots.")
-    rollout_steps: int = Field(64, ge=2, description="Steps T collected per environment between updates.")
+    num_envs: int = Field(
+        64, ge=1, description="Parallel environments E; agents per rollout step = E x robots (64: inference in batches twice as large, 1.1-1.4x faster rollouts than 32)."
+    )
+    rollout_steps: int = Field(32, ge=2, description="Steps T collected per environment between updates (E x T x robots samples per update).")
     chunk_len: int = Field(16, ge=1, description="Length of the GRU sequences the update trains on (divides T).")
-    num_minibatches: int = Field(4, ge=1, description="Minibatches per epoch.")
-    update_epochs: int = Field(3, ge=1, description="Passes over each rollout (3 without value clipping beat 4 with it on paper_default, at 3/4 of the cost).")
+    stagger_episodes: bool = Field(
+        True,
+        description="Start each environment's first episode at a random step, so that the environments do not all reset together (every episode runs max_steps) and each rollout mixes all phases of an episode.",
+    )
+    num_minibatches: int = Field(6, ge=1, description="Minibatches per epoch (6 x 2 epochs: as many gradient steps per sample as 4 x 3).")
+    update_epochs: int = Field(
+        2, ge=1, description="Passes over each rollout (2, with 6 minibatches, made training 1.3x faster than 3 with 4; 2 with 4 learned far slower)."
+    )
 
     learning_rate: float = Field(8e-4, gt=0, description="Adam learning rate (initial, when annealed).")
     anneal_lr: bool = Field(True, description="Anneal the learning rate linearly to 0 over the budget.")

@@ -61,6 +61,25 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
     assert (tmp_path / "a" / POLICY_FILE).is_file()
 
 
+def first_reset_steps(trainer, steps):
+    """The step at which each environment first ends its episode."""
+    first = np.full(trainer.E, -1)
+    for k in range(steps):
+        *_, info = trainer.env.step(np.zeros((trainer.E, trainer.R, 2)))
+        first[(first < 0) & info["env_done"]] = k + 1
+    return first
+
+
+def test_environments_reset_at_staggered_steps(tmp_path):
+    max_steps = tiny_scenario().sim.max_steps
+    staggered = Trainer(tiny_config(num_envs=8), tmp_path / "s", scenario=tiny_scenario())
+    first = first_reset_steps(staggered, max_steps)
+    assert (first >= 1).all() and (first <= max_steps).all()
+    assert len(set(first.tolist())) >= 4  # 8 draws from 20 steps: at least 4 distinct (p > 0.999)
+    lockstep = Trainer(tiny_config(num_envs=8, stagger_episodes=False), tmp_path / "l", scenario=tiny_scenario())
+    assert (first_reset_steps(lockstep, max_steps) == max_steps).all()
+
+
 def test_checkpoint_holds_config_and_loads_as_a_policy(tmp_path):
     t = Trainer(tiny_config(total_steps=64), tmp_path / "r", scenario=tiny_scenario())
     t.train(progress=False)
