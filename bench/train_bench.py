@@ -27,12 +27,12 @@ def parse_overrides(text: str) -> dict[str, object]:
     """'num_envs=32,update_epochs=3' -> TrainConfig field overrides (validated by TrainConfig)."""
     out: dict[str, object] = {}
     for item in filter(None, text.split(",")):
-        key, sep, value = item.partition("=")
-        if not sep or key.strip() not in TrainConfig.model_fields:
+        key, sep, value = (part.strip() for part in item.partition("="))
+        if not sep or key not in TrainConfig.model_fields:
             raise SystemExit(f"--baseline: '{item}' is not FIELD=VALUE with a TrainConfig field")
-        if key.strip() == "threads":  # thread counts are process-wide: both would run on the last one set
+        if key == "threads":  # thread counts are process-wide: both would run on the last one set
             raise SystemExit("--baseline: threads cannot differ within one process; use --threads for both")
-        out[key.strip()] = value.strip()
+        out[key] = value
     return out
 
 
@@ -40,7 +40,7 @@ class Timed:
     """One trainer and the time its rollouts and updates took."""
 
     def __init__(self, cfg: TrainConfig, run_dir: str):
-        self.cfg, self.tr = cfg, Trainer(cfg, run_dir)
+        self.tr = Trainer(cfg, run_dir)
         self.tr.collect()
         self.tr.learn()  # warm-up: compilation, allocator
         self.t_col = self.t_up = 0.0
@@ -61,7 +61,8 @@ class Timed:
         return self.steps / (self.t_col + self.t_up)
 
     def report(self, label: str) -> None:
-        c, tr = self.cfg, self.tr
+        tr = self.tr
+        c = tr.cfg
         print(
             f"{label}: {tr.R} robots x {tr.E} envs, T={c.rollout_steps}, epochs={c.update_epochs} x {c.num_minibatches} minibatches,"
             f" {c.precision}, threads={c.threads}; {tr.net.num_parameters():,} parameters"

@@ -50,6 +50,17 @@ class VectorEnv:
         self.last_out = None
         return obs
 
+    def stagger(self, rng: np.random.Generator) -> None:
+        """Move each environment's current episode to a random step in [0, max_steps).
+
+        Every training episode runs max_steps, so environments started together would reset in
+        lockstep forever, and each rollout would see one phase of the episode only. The first
+        episodes end early; robots still running then are truncated, as at any episode's end.
+        """
+        if self.state is None:
+            raise RuntimeError("call reset() before stagger()")
+        self.state.t[:] = rng.integers(0, self.config.max_steps, self.num_envs)
+
     def step(self, actions: np.ndarray) -> tuple[Observation, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """actions [E, R, 2] (robot frame, m/s) -> obs, reward [E, R], terminated, truncated, info."""
         if self.state is None:

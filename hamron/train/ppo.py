@@ -155,10 +155,7 @@ class Trainer:
         # Carried across rollouts (and saved in checkpoints):
         self.obs = self.env.reset()
         if cfg.stagger_episodes:
-            # Every episode runs max_steps, so environments started together would reset in
-            # lockstep forever, and each rollout would see one phase of the episode only.
-            max_steps = self.scenario.sim.max_steps
-            self.env.state.t[:] = np.random.default_rng(cfg.seed + 3).integers(0, max_steps, self.E)
+            self.env.stagger(np.random.default_rng(cfg.seed + 3))
         self.hidden = self.net.initial_state(self.B, self.device)
         self.next_start = torch.ones(self.B, dtype=torch.bool, device=self.device)
         self.ep_return = np.zeros(self.B)
