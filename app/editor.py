@@ -23,8 +23,9 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from hamron.sim.generate import GenerationError
+from hamron.sim.geometry import point_segment_distance
 from hamron.sim.scenario import Scenario, format_validation_error
+from hamron.sim.spawn import GenerationError
 from hamron.sim.state import State
 
 KINDS = ("obstacle", "wall", "human", "human_goal", "robot", "robot_goal")
@@ -150,13 +151,6 @@ def draw(sc: Scenario, seed: int, tries: int = 20) -> State:
         except GenerationError as e:
             err = e
     raise EditError(f"the scenario cannot be drawn (seeds {seed}..{seed + tries - 1}): {err}")
-
-
-def point_segment_distance(p, a, b) -> float:
-    ax, ay = b[0] - a[0], b[1] - a[1]
-    t = ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / max(ax * ax + ay * ay, 1e-12)
-    t = min(1.0, max(0.0, t))
-    return math.dist(p, (a[0] + t * ax, a[1] + t * ay))
 
 
 # ------------------------------------------------------------------------------ the edits
@@ -285,5 +279,5 @@ def pick(sc: Scenario, xy, max_distance: float = PICK_DISTANCE) -> EntityRef | N
         consider(max(0.0, math.dist((x, y), a.start) - hr), ("human", i))
         consider(max(0.0, math.dist((x, y), a.goal) - hr), ("human_goal", i))
     for i, w in enumerate(sc.walls):
-        consider(point_segment_distance((x, y), w.start, w.end), ("wall", i))
+        consider(point_segment_distance(x, y, *w.start, *w.end), ("wall", i))
     return None if best is None else best[1]

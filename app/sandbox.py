@@ -32,10 +32,10 @@ from hamron.policy.base import Policy
 from hamron.policy.hamron_net import HamronPolicy
 from hamron.policy.registry import load_policy
 from hamron.sim.detection import node_entity_table
-from hamron.sim.generate import GenerationError
 from hamron.sim.observation import node_trajectory
 from hamron.sim.scenario import Scenario
 from hamron.sim.simulator import REWARD_TERMS, Simulator, StepOut
+from hamron.sim.spawn import GenerationError
 from hamron.sim.state import (
     COLLISION_HUMAN,
     COLLISION_OBSTACLE,

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
+from hamron.sim.detection import node_positions
 from hamron.sim.state import RUNNING, SUCCESS
 
 from .geometry import robot_to_world, unit_box, unit_cylinder, yaw_wxyz
@@ -347,10 +348,7 @@ class SceneView:
         show = np.zeros(R, bool)
         show[self.shown(s)] = True
         kind, index = s.node_kind[:, 1:], s.node_index[:, 1:]  # [R, N-1]
-        target = np.zeros((R, N - 1, 2))  # where each edge ends: the node's entity now
-        hm, rm = kind == 2, kind == 1
-        target[hm] = s.human_pos[index[hm]]
-        target[rm] = s.robot_pos[index[rm]]
+        target = node_positions(kind, index, s.robot_pos, s.human_pos)  # [R, N-1, 2] where each edge ends
         a = np.broadcast_to(s.robot_pos[:, None, :], target.shape)
         visible = s.mask[:, 1:] & s.learned[:, None] & show[:, None] & s.robot_active[:, None] & ov.attention
         keep = np.nan_to_num(s.keep[:, 1:]) > 0.5

@@ -3,22 +3,17 @@ README's ``docs/sandbox.png``. Needs Debian's chromium at ``/usr/bin/chromium`` 
 
 from __future__ import annotations
 
-import socket
 import tempfile
 import time
 from pathlib import Path
+
+from hamron.ports import free_port
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--no-first-run",
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
 ]  # fmt: skip
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def screenshot(
@@ -43,7 +38,7 @@ def screenshot(
 
     from .server import create_app
 
-    app = create_app(scenario, policy=policy, seed=seed, viser_port=_free_port(), checkpoint_dir=checkpoint_dir, tick=False)
+    app = create_app(scenario, policy=policy, seed=seed, viser_port=free_port(), checkpoint_dir=checkpoint_dir, tick=False)
     with TestClient(app) as api, tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
         ctx = pw.chromium.launch_persistent_context(
             profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,

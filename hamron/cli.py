@@ -105,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hamron.sim.generate import GenerationError
     from hamron.sim.scenario import ScenarioError
+    from hamron.sim.spawn import GenerationError
 
     args = build_parser().parse_args(argv)
     try:

@@ -15,13 +15,12 @@ never leaves half a checkpoint.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from hamron.files import atomic_write
 from hamron.policy.hamron_net import HamronNet, HamronNetConfig, HamronPolicy
 from hamron.sim.config import SimConfig
 
@@ -35,17 +34,8 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save({"format_version": FORMAT_VERSION, "kind": "hamron", **payload}, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    data = {"format_version": FORMAT_VERSION, "kind": "hamron", **payload}
+    atomic_write(path, lambda tmp: torch.save(data, tmp))
 
 
 def resolve_path(path: Path) -> Path:

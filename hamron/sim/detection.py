@@ -171,3 +171,17 @@ def robot_node_index(num_robots: int) -> np.ndarray:
             if j != i:
                 idx[i, j] = 1 + j if j < i else j
     return idx
+
+
+def node_positions(kind: np.ndarray, index: np.ndarray, robot_pos: np.ndarray, human_pos: np.ndarray) -> np.ndarray:
+    """Where the entity behind each node is now: ``kind``/``index`` ``[...]`` (as from
+    :func:`node_entity_table`), ``robot_pos [R, 2]``, ``human_pos [H, 2]`` -> ``[..., 2]``.
+
+    Ego and robot nodes take the robot's position, human nodes the human's; the drawings of
+    attention edges (training recordings, the sandbox) end their edges there.
+    """
+    is_human = kind == 2
+    out = np.empty((*kind.shape, 2))
+    out[~is_human] = robot_pos[index[~is_human]]
+    out[is_human] = human_pos[index[is_human]]
+    return out

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hamron.sim.generate import segment_distance
+from hamron.sim.geometry import points_segment_distance
 
 
 @dataclass
@@ -55,5 +55,5 @@ def occupancy_grid(
         closest = np.clip(c[:2], centres - h, centres + h)
         grid.occupied |= np.linalg.norm(closest - c[:2], axis=-1) <= c[2]
     for w in np.asarray(walls, float).reshape(-1, 4):
-        grid.occupied |= segment_distance(centres, w) <= h * np.sqrt(2)
+        grid.occupied |= points_segment_distance(centres, w) <= h * np.sqrt(2)
     return grid

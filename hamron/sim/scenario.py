@@ -12,13 +12,14 @@ import json
 import math
 import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from hamron.files import atomic_write_text
 from hamron.sim.config import SimConfig
+from hamron.sim.geometry import point_segment_distance
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
@@ -140,7 +141,7 @@ class Scenario(_Strict):
                 if math.dist(p, (o.x, o.y)) < o.radius + radius:
                     raise ValueError(f"{where} {tuple(p)} is inside obstacles.fixed[{j}] (or touches it)")
             for j, w in enumerate(self.walls):
-                if _point_segment_distance(p, w.start, w.end) < radius:
+                if point_segment_distance(*p, *w.start, *w.end) < radius:
                     raise ValueError(f"{where} {tuple(p)} touches walls[{j}]")
         starts = [(f"robots.fixed[{i}].start", a.start) for i, a in enumerate(self.robots.fixed)]
         starts += [(f"humans.fixed[{i}].start", a.start) for i, a in enumerate(self.humans.fixed)]
@@ -172,13 +173,6 @@ class Scenario(_Strict):
 
     def revalidate(self) -> Scenario:
         return Scenario.model_validate(self.model_dump())
-
-
-def _point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> float:
-    ax, ay = b[0] - a[0], b[1] - a[1]
-    t = ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / max(ax * ax + ay * ay, 1e-12)
-    t = min(1.0, max(0.0, t))
-    return math.dist(p, (a[0] + t * ax, a[1] + t * ay))
 
 
 class ScenarioError(ValueError):
@@ -237,17 +231,3 @@ def save_scenario(scenario: Scenario, directory: Path = SCENARIO_DIR, name: str 
     path = directory / f"{name}.json"
     atomic_write_text(path, text + "\n")
     return path
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; the file is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

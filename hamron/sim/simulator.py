@@ -19,16 +19,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hamron.sim import generate as gen
 from hamron.sim.collision import swept_toi
 from hamron.sim.detection import detect, node_entity_table, robot_node_index
 from hamron.sim.dynamics import advance, intrinsic_state, robot_velocity
-from hamron.sim.generate import GenerationError
 from hamron.sim.lidar import lidar_scan
 from hamron.sim.observation import STATE_DIM, Observation, lidar_angles, node_dim
 from hamron.sim.scenario import Scenario
 from hamron.sim.social_force import social_force_params, social_force_velocity
-from hamron.sim.spawn import HUMAN_MODES, refresh_human_goals, spawn_humans, spawn_obstacles, spawn_robots
+from hamron.sim.spawn import (
+    CIRCLE_MARGIN,
+    HUMAN_MODES,
+    MARGIN,
+    GenerationError,
+    refresh_human_goals,
+    spawn_humans,
+    spawn_obstacles,
+    spawn_robots,
+)
 from hamron.sim.state import RUNNING, State
 
 SPAWN_TRIES = 4000  # candidates per entity before a placement is declared impossible
@@ -173,7 +180,7 @@ class Simulator:
         ro = sc.obstacles.random
         spawn_obstacles(
             rng, envs64, st.obstacles, len(sc.obstacles.fixed), ro.radius_min, ro.radius_max,
-            np.array(keep_clear, np.float64).reshape(-1, 3), st.walls, self.half, gen.MARGIN, SPAWN_TRIES, found,
+            np.array(keep_clear, np.float64).reshape(-1, 3), st.walls, self.half, MARGIN, SPAWN_TRIES, found,
         )  # fmt: skip
         note(found, f"could not place {ro.count} random obstacles clear of each other, the walls and the fixed agents")
 
@@ -185,7 +192,7 @@ class Simulator:
         robots_fixed = np.array([[*a.start, rr] for a in sc.robots.fixed], np.float64).reshape(-1, 3)
         spawn_humans(
             rng, envs64, self.human_mode, self.n_fixed_humans, st.human_pos, st.human_goal, st.human_start,
-            st.human_radius, st.obstacles, robots_fixed, st.walls, self.half, gen.CIRCLE_MARGIN, gen.MARGIN,
+            st.human_radius, st.obstacles, robots_fixed, st.walls, self.half, CIRCLE_MARGIN, MARGIN,
             SPAWN_TRIES, found,
         )  # fmt: skip
         note(found, f"could not place the {sc.humans.count} random humans ({sc.humans.mode}) clear of obstacles, walls and each other")
@@ -221,7 +228,7 @@ class Simulator:
             spawn_robots(
                 rng, rows_e.astype(np.int64), rows_k.astype(np.int64), st.robot_pos, st.robot_goal,
                 st.robot_radius, st.robot_active, st.human_pos, st.human_radius, st.obstacles,
-                st.walls, self.half, self.cfg.robot.min_goal_distance, gen.MARGIN, SPAWN_HUMAN_MARGIN,
+                st.walls, self.half, self.cfg.robot.min_goal_distance, MARGIN, SPAWN_HUMAN_MARGIN,
                 SPAWN_TRIES, found,
             )  # fmt: skip
         return found
@@ -275,7 +282,7 @@ class Simulator:
         refresh_human_goals(
             rng, self.human_mode, self.n_fixed_humans, st.human_pos, st.human_goal, st.human_start,
             st.human_speed, st.human_radius, st.obstacles, st.walls, self.half,
-            cfg.human.goal_tolerance, gen.CIRCLE_MARGIN, gen.MARGIN, 50,
+            cfg.human.goal_tolerance, CIRCLE_MARGIN, MARGIN, 50,
         )  # fmt: skip
         terminated = success | collided
         ended = outcome != RUNNING

@@ -3,7 +3,8 @@
 Respawns happen every few steps somewhere in a training batch, so drawing them must cost
 microseconds: this kernel draws candidates one at a time from the caller's
 ``np.random.Generator`` (numba shares its bit generator, so results follow the seed) and checks
-each against the world with plain loops.
+each against the world with plain loops. An impossible request raises
+:class:`GenerationError` after a bounded number of tries instead of hanging.
 """
 
 from __future__ import annotations
@@ -13,16 +14,14 @@ import math
 import numba as nb
 
 from hamron.sim.collision import norm as _norm
+from hamron.sim.geometry import point_segment_distance
+
+MARGIN = 0.05  # extra clearance between bodies at spawn (m)
+CIRCLE_MARGIN = 1.0  # circle-crossing humans start this far inside the arena border (m)
 
 
-@nb.njit(cache=True)
-def _segment_distance(px, py, seg):
-    ax, ay, bx, by = seg[0], seg[1], seg[2], seg[3]
-    ux, uy = bx - ax, by - ay
-    L = ux * ux + uy * uy
-    t = 0.0 if L <= 0.0 else ((px - ax) * ux + (py - ay) * uy) / L
-    t = min(1.0, max(0.0, t))
-    return _norm(px - ax - t * ux, py - ay - t * uy)
+class GenerationError(RuntimeError):
+    """The scenario asks for a placement that could not be found (too crowded, blocked goals)."""
 
 
 @nb.njit(cache=True)
@@ -31,7 +30,7 @@ def _clear_of_static(px, py, r, margin, obstacles, walls):
         if _norm(px - obstacles[o, 0], py - obstacles[o, 1]) < obstacles[o, 2] + r + margin:
             return False
     for w in range(walls.shape[0]):
-        if _segment_distance(px, py, walls[w]) < r + margin:
+        if point_segment_distance(px, py, walls[w, 0], walls[w, 1], walls[w, 2], walls[w, 3]) < r + margin:
             return False
     return True
 

@@ -112,9 +112,10 @@ def cmd_export(args) -> int:
     import json
 
     from hamron.evaluate import evaluate
+    from hamron.files import atomic_write_text
     from hamron.policy.checkpoint import POLICY_FILE, load_checkpoint_policy, read_checkpoint, save_checkpoint
     from hamron.sim.metrics import metrics_to_json
-    from hamron.sim.scenario import Scenario, atomic_write_text
+    from hamron.sim.scenario import Scenario
     from hamron.train.recorder import summarize_recording
 
     data = read_checkpoint(args.run / TRAINING_FILE)

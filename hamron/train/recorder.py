@@ -63,6 +63,8 @@ import numpy as np
 import rerun as rr
 from rerun.chunk import LazyChunkStream, RrdReader
 
+from hamron.ports import free_port, listening, port_free
+from hamron.sim.detection import node_positions
 from hamron.sim.lidar import lidar_points
 
 log = logging.getLogger(__name__)
@@ -173,10 +175,7 @@ class WorldFrame:
             if kept.shape != (R, N):
                 raise ValueError(f"keep: expected shape {(R, N)}, got {kept.shape}")
             kind, index = sim.node_table  # [R, N] each: 0 ego, 1 robot, 2 human; entity index
-            is_human = kind == 2
-            target = np.empty((R, N, 2))
-            target[~is_human] = pos[index[~is_human]]
-            target[is_human] = human_pos[index[is_human]]
+            target = node_positions(kind, index, pos, human_pos)
             exists = np.ones((R, N), bool)
             exists[kind == 1] = active[index[kind == 1]]
             sel = kept & exists & active[:, None]
@@ -289,29 +288,6 @@ def _salvage(part: Path, out: Path, home: _CliHome) -> None:
     )  # fmt: skip
     if res.returncode != 0 or not out.exists():
         raise RuntimeError(f"could not salvage {part}: rerun rrd merge exited {res.returncode}: {res.stderr[-2000:]}")
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _listening(host: str, port: int, timeout: float = 0.2) -> bool:
-    try:
-        socket.create_connection((host, port), timeout=timeout).close()
-    except OSError:
-        return False
-    return True
 
 
 def _stop_process(proc: subprocess.Popen) -> None:
@@ -590,10 +566,10 @@ class TrainRecorder:
                 s.unlink(missing_ok=True)
 
     def _start_server(self, web_port: int, grpc_port: int) -> None:
-        web_port = web_port or _free_port()
-        grpc_port = grpc_port or _free_port()
+        web_port = web_port or free_port()
+        grpc_port = grpc_port or free_port()
         for p in (web_port, grpc_port):
-            if not _port_free(p):
+            if not port_free(p):
                 raise RuntimeError(f"port {p} on 127.0.0.1 is in use: pick other web_port/grpc_port (0 = any free)")
         env = self._home.env()
         self._server_log = open(self._home.dir / "viewer.log", "wb")  # noqa: SIM115 (closed in _abort)
@@ -605,7 +581,7 @@ class TrainRecorder:
             cmd, env=env, stdin=subprocess.DEVNULL, stdout=self._server_log, stderr=subprocess.STDOUT
         )
         deadline = time.monotonic() + SERVER_START_S
-        while not (_listening("127.0.0.1", web_port) and _listening("127.0.0.1", grpc_port)):
+        while not (listening("127.0.0.1", web_port) and listening("127.0.0.1", grpc_port)):
             if self._server.poll() is not None or time.monotonic() > deadline:
                 out = (self._home.dir / "viewer.log").read_text(errors="replace")[-2000:]
                 raise RuntimeError(f"the rerun web viewer server did not start ({' '.join(cmd)}):\n{out}")

@@ -4,21 +4,15 @@ the shipped scenarios), a tiny untrained HAMRON checkpoint, and the app under Te
 from __future__ import annotations
 
 import shutil
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from hamron.ports import free_port
 from hamron.sim.scenario import SCENARIO_DIR, Scenario
 
 SHIPPED = frozenset(p.stem for p in SCENARIO_DIR.glob("*.json"))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def small_scenario(name: str = "small", robots: int = 3, humans: int = 4) -> Scenario:

@@ -3,7 +3,6 @@ import json
 import numpy as np
 import pytest
 
-from hamron.sim.generate import GenerationError
 from hamron.sim.scenario import (
     Scenario,
     ScenarioError,
@@ -14,6 +13,7 @@ from hamron.sim.scenario import (
     save_scenario,
 )
 from hamron.sim.simulator import Simulator
+from hamron.sim.spawn import GenerationError
 
 SHIPPED = ["paper_default", "open_crossing", "corridor", "doorway", "dense_crowd"]
 

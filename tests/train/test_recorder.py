@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import textwrap
@@ -19,6 +18,7 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
+from hamron.ports import free_port, listening
 from hamron.sim.scenario import load_scenario
 from hamron.sim.simulator import Simulator
 from hamron.train import recorder as rec_mod
@@ -53,12 +53,6 @@ def world():
 def _values(step: int) -> dict[str, float]:
     r = np.random.default_rng(step)
     return {n: float(r.normal()) for n in NAMES}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _chunks(path, entity):
@@ -247,7 +241,7 @@ def test_connect_bad_url_fails_fast(tmp_path):
     path = tmp_path / "train.rrd"
     t = time.monotonic()
     with pytest.raises(ConnectionError, match="no Rerun viewer"):
-        TrainRecorder(path, "rid", resume=False, connect=f"rerun+http://127.0.0.1:{_free_port()}/proxy")
+        TrainRecorder(path, "rid", resume=False, connect=f"rerun+http://127.0.0.1:{free_port()}/proxy")
     with pytest.raises(ValueError, match="bad viewer URL"):
         TrainRecorder(path, "rid", resume=False, connect="http://127.0.0.1:9876")
     assert time.monotonic() - t < 5
@@ -257,7 +251,7 @@ def test_connect_bad_url_fails_fast(tmp_path):
 
 
 def test_connect_streams_to_running_receiver(tmp_path):
-    port = _free_port()
+    port = free_port()
     live = tmp_path / "live.rrd"
     proc = subprocess.Popen(
         [str(rerun_cli()), "--bind", "127.0.0.1", "--port", str(port), "--save", str(live)],
@@ -265,7 +259,7 @@ def test_connect_streams_to_running_receiver(tmp_path):
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 15
-        while not rec_mod._listening("127.0.0.1", port):
+        while not listening("127.0.0.1", port):
             assert proc.poll() is None and time.monotonic() < deadline, "receiver did not start"
             time.sleep(0.05)
         path = tmp_path / "train.rrd"
