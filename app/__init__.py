@@ -7,8 +7,8 @@ default 8080, the next free port if taken) with the 3D scene and its GUI panel.
 
 Modules
 -------
-- :mod:`.server`: ``create_app(scenario, policy=..., viser_port=..., scenario_dir=..., ...)``
-  builds the FastAPI app; its lifespan starts the viser server, the scene, the GUI and the tick
+- :mod:`.server`: ``create_app(scenario, policy=..., viser_port=..., workspace=..., ...)``
+  builds the FastAPI app (its JSON shapes are the pydantic models of :mod:`.schema`); its lifespan starts the viser server, the scene, the GUI and the tick
   thread, and stops them on exit. Tests build it in-process with ``TestClient``.
 - :mod:`.sandbox`: :class:`~.sandbox.Sandbox`, the live world: one scenario, one environment of
   the core simulator, a policy per robot, playback, editing, metrics. No viser in it.
@@ -17,8 +17,10 @@ Modules
   (:class:`~.gui.EditorTools`).
 - :mod:`.editor`: pure scenario edits (add, move, delete, clear; conversion of a random draw to
   fixed entities), each validated by the one pydantic ``Scenario`` schema plus overlap checks.
-- :mod:`.catalog`: scenario files, checkpoints (``checkpoints/NAME/policy.pt``; the default policy
-  is the newest ``hamron*`` checkpoint, else any checkpoint, else ORCA), recordings.
+- :mod:`.catalog`: what the sandbox offers from a workspace (the user's ``scenarios/``,
+  ``checkpoints/``, ``runs/``, ``recordings/``; default the current folder) and from what hamron
+  ships (read-only): scenarios, checkpoints (the default policy is the newest ``hamron*``
+  checkpoint, else any checkpoint, else ORCA), recordings.
 - :mod:`.cli`, :mod:`.shots`: the command line and ``hamron-viz screenshot``.
 
 Threads and the lock
@@ -28,18 +30,18 @@ thread pool (GUI callbacks and scene clicks) and the tick thread (playback at ``
 ticks per second, i.e. real time at speed 1). They all go through ``Sandbox`` methods, and every
 method holds ``Sandbox.lock`` (an ``RLock``) for its whole read-modify-publish: no two changes
 interleave, and nothing reads a half-changed world. Policies and the simulator run inside the
-lock too (a tick costs a few milliseconds).
+lock too.
 
 How the scene updates
 ---------------------
 After each change the sandbox builds a ``WorldSnapshot`` (the new state's arrays, which the
-simulator never mutates, plus small copies) and calls its listeners, the scene and the GUI, still
-under the lock. ``SceneView.update(snapshot)`` wraps the frame in ``server.atomic()`` and assigns
+simulator never mutates, plus small copies) and calls its listeners (``Sandbox.add_listener``:
+the scene and the GUI), still under the lock; its messages go to ``Sandbox.on_message``. ``SceneView.update(snapshot)`` wraps the frame in ``server.atomic()`` and assigns
 new arrays to existing handles (``handle.batched_positions = ...``, ``handle.points = ...``);
 bodies are instanced meshes (one node for all humans, one for all robots, ...). Nodes are
 re-created only when a count changes (an entity added or removed, an overlay mode switched). An
 editor click therefore reaches the scene synchronously: handler, validation, new simulator,
-reset, redraw (a few milliseconds). viser drops superseded updates a slow client has not been
+reset, redraw. viser drops superseded updates a slow client has not been
 sent yet.
 
 Episodes and editing

@@ -1,51 +1,63 @@
-"""What the sandbox can offer: scenarios (``scenarios/*.json``), checkpoints
-(``checkpoints/NAME/policy.pt``), recordings (``*.rrd`` under ``runs/`` and ``checkpoints/``) and
-the policies a robot can run, with the choice of the best shipped policy."""
+"""What the sandbox can offer: scenarios, checkpoints, recordings and the policies a robot can
+run, with the choice of the best shipped policy.
+
+Everything comes from a workspace (:mod:`hamron.workspace`: the user's ``scenarios/``,
+``checkpoints/``, ``runs/`` and ``recordings/``) and from what hamron ships
+(:mod:`hamron.shipped`). Shipped items are read-only: saving over or deleting one is refused with
+:class:`ReadOnlyError`, and what the user makes is written to the workspace, never into the
+installed package.
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import os
 from pathlib import Path
 
 from hamron.policy.baselines import BASELINE_NAMES
-from hamron.policy.checkpoint import POLICY_FILE
-from hamron.sim.scenario import SCENARIO_DIR, ScenarioError, check_name, list_scenarios, load_scenario
+from hamron.sim.scenario import Scenario, ScenarioError, check_name, load_scenario, save_scenario
+from hamron.workspace import Entry, Workspace, checkpoint_entries
 
-REPO = Path(__file__).resolve().parents[1]
-CHECKPOINT_DIR = REPO / "checkpoints"
-RUNS_DIR = REPO / "runs"
 DEFAULT_SCENARIO = "paper_default"
 FALLBACK_POLICY = "orca"
 
 
-def shipped_scenarios() -> frozenset[str]:
-    """Names of the scenarios that come with hamron (its own ``scenarios/`` folder)."""
-    return frozenset(list_scenarios(SCENARIO_DIR))
+class ReadOnlyError(PermissionError):
+    """A shipped scenario or checkpoint cannot be changed; the message says what to do instead."""
 
 
-@dataclass
 class Catalog:
-    """Folders the sandbox reads and writes; ``shipped`` names need confirming to overwrite."""
+    """The sandbox's view of one workspace and of the shipped items."""
 
-    scenario_dir: Path = SCENARIO_DIR
-    checkpoint_dir: Path = CHECKPOINT_DIR
-    runs_dir: Path = RUNS_DIR
-    shipped: frozenset[str] = field(default_factory=shipped_scenarios)
+    def __init__(self, workspace: Workspace | os.PathLike | str | None = None):
+        """``workspace``: a :class:`Workspace` or its folder (default: the current folder)."""
+        self.workspace = workspace if isinstance(workspace, Workspace) else Workspace.at(workspace)
+
+    @property
+    def runs_dir(self) -> Path:
+        return self.workspace.runs
 
     # ---------------------------------------------------------------- scenarios
-    def scenario_names(self) -> list[str]:
-        return list_scenarios(self.scenario_dir) if self.scenario_dir.is_dir() else []
+    def scenario_entries(self) -> dict[str, Entry]:
+        return self.workspace.scenario_entries()
 
-    def scenario_path(self, name: str) -> Path:
-        return self.scenario_dir / f"{check_name(name)}.json"
+    def scenario_names(self) -> list[str]:
+        return list(self.scenario_entries())
+
+    def scenario_entry(self, name: str) -> Entry | None:
+        """The scenario called ``name`` (checked: it cannot leave its folder), or None."""
+        return self.scenario_entries().get(check_name(name))
+
+    def is_shipped_scenario(self, name: str) -> bool:
+        entry = self.scenario_entry(name)
+        return entry is not None and entry.shipped
 
     def scenarios(self) -> list[dict]:
         out = []
-        for name in self.scenario_names():
-            entry: dict = {"name": name, "shipped": name in self.shipped}
+        for name, e in self.scenario_entries().items():
+            entry: dict = {"name": name, "shipped": e.shipped}
             try:
-                sc = load_scenario(name, self.scenario_dir)
+                sc = load_scenario(e.path)
                 entry |= {
                     "description": sc.description,
                     "robots": sc.num_robots,
@@ -54,28 +66,53 @@ class Catalog:
                     "walls": len(sc.walls),
                     "valid": True,
                 }
-            except ScenarioError as e:
-                entry |= {"valid": False, "error": str(e)}
+            except ScenarioError as err:
+                entry |= {"valid": False, "error": str(err)}
             out.append(entry)
         return out
 
+    def load_scenario(self, spec: str | os.PathLike | Scenario) -> Scenario:
+        """A Scenario, a scenario file, or a scenario name (shipped, or in the workspace)."""
+        if isinstance(spec, Scenario):
+            return spec
+        return load_scenario(spec, self.workspace.scenarios)
+
+    def save_scenario(self, scenario: Scenario, name: str) -> tuple[Path, bool]:
+        """Write ``scenario`` as the workspace's ``scenarios/NAME.json`` (atomically);
+        returns (path, created). A shipped name is refused: save a copy under another name."""
+        entry = self.scenario_entry(name)
+        if entry is not None and entry.shipped:
+            raise ReadOnlyError(f"{name} is a shipped scenario (read-only): save a copy under another name")
+        return save_scenario(scenario, self.workspace.scenarios, name), entry is None
+
+    def delete_scenario(self, name: str) -> Path:
+        """Remove the workspace's scenario ``name``; KeyError when there is none."""
+        entry = self.scenario_entry(name)
+        if entry is None:
+            raise KeyError(f"unknown scenario {name!r}")
+        if entry.shipped:
+            raise ReadOnlyError(f"{name} is a shipped scenario (read-only): it cannot be deleted")
+        entry.path.unlink()
+        return entry.path
+
     # -------------------------------------------------------------- checkpoints
+    def checkpoint_entries(self) -> dict[str, Entry]:
+        return checkpoint_entries(self.workspace.checkpoints)
+
     def checkpoint_paths(self) -> dict[str, Path]:
-        """Checkpoint folders holding a policy export: name -> ``.../NAME/policy.pt``."""
-        if not self.checkpoint_dir.is_dir():
-            return {}
-        return {p.parent.name: p for p in sorted(self.checkpoint_dir.glob(f"*/{POLICY_FILE}")) if p.is_file()}
+        """Checkpoints holding a policy export: name -> ``.../NAME/policy.pt``."""
+        return {n: e.path for n, e in self.checkpoint_entries().items()}
 
     def checkpoints(self) -> list[dict]:
         out = []
-        for name, p in self.checkpoint_paths().items():
-            st = p.stat()
-            out.append({"name": name, "path": str(p), "size_bytes": st.st_size, "modified": st.st_mtime, "learned": True})
+        for name, e in self.checkpoint_entries().items():
+            st = e.path.stat()
+            out.append({"name": name, "path": str(e.path), "size_bytes": st.st_size, "modified": st.st_mtime, "learned": True, "shipped": e.shipped})
         return out
 
     def best_checkpoint(self) -> str | None:
-        """The checkpoint the sandbox opens with: a folder named ``hamron*`` first (the newest
-        if several), else the newest checkpoint; None when there is none."""
+        """The checkpoint the sandbox opens with: a checkpoint named ``hamron*`` first (the
+        newest if several), else the newest checkpoint; None when there is none."""
         paths = self.checkpoint_paths()
         if not paths:
             return None
@@ -90,26 +127,31 @@ class Catalog:
     def resolve_policy(self, spec: str) -> tuple[str, str]:
         """``spec`` (a baseline name or a checkpoint name) -> (name, what ``load_policy`` takes).
 
-        Only checkpoints inside ``checkpoint_dir`` are offered: a checkpoint is a pickle, and
-        loading one runs code, so the API never loads a path it is given.
+        Only the catalog's checkpoints are offered, by name: the API never loads a path it is given.
         """
         if spec in BASELINE_NAMES:
             return spec, spec
         paths = self.checkpoint_paths()
-        name = spec.removeprefix("checkpoints/").removesuffix(f"/{POLICY_FILE}").strip("/")
+        name = spec.removeprefix("checkpoints/").removesuffix("/policy.pt").strip("/")
         if name in paths:
             return name, str(paths[name])
         raise KeyError(f"unknown policy {spec!r}; known: {', '.join(self.policy_names())}")
 
     # --------------------------------------------------------------- recordings
     def recordings(self) -> list[dict]:
-        out = []
-        for root in (self.runs_dir, self.checkpoint_dir):
+        """Every ``.rrd`` in the workspace's runs, checkpoints and recordings, and in the shipped
+        checkpoints; each named by its path from its folder's parent (``runs/NAME/train.rrd``)."""
+        from hamron import shipped
+
+        ws = self.workspace
+        out, seen = [], set()
+        for root in (ws.runs, ws.checkpoints, ws.recordings, shipped.checkpoint_dir()):
             if not root.is_dir():
                 continue
             for p in sorted(root.rglob("*.rrd")):
-                if ".part-" in p.name:
+                if ".part-" in p.name or p.resolve() in seen:
                     continue
+                seen.add(p.resolve())
                 st = p.stat()
                 out.append({"name": str(p.relative_to(root.parent)), "path": str(p), "size_bytes": st.st_size, "modified": st.st_mtime})
         return out

@@ -1,7 +1,10 @@
 """``hamron-viz``: the browser sandbox.
 
-    hamron-viz serve [--scenario NAME|FILE] [--policy NAME] [--host 127.0.0.1] [--port 8000] [--viser-port 8080]
-    hamron-viz screenshot [--out docs/sandbox.png] [--scenario NAME] [--policy NAME] [--steps N]
+    hamron-viz serve [--scenario NAME|FILE] [--policy NAME] [--workspace DIR] [--host 127.0.0.1] [--port 8000] [--viser-port 8080]
+    hamron-viz screenshot [--out docs/sandbox.png] [--scenario NAME] [--policy NAME] [--workspace DIR] [--steps N]
+
+The workspace (default: the current folder) holds the user's scenarios/, checkpoints/, runs/ and
+recordings/; the shipped scenarios and checkpoints are listed beside them, read-only.
 """
 
 from __future__ import annotations
@@ -15,20 +18,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hamron-viz", description="The hamron browser sandbox.")
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("serve", help="serve the sandbox: the REST API and landing page, and the viser scene")
-    s.add_argument("--scenario", default="paper_default", help="scenario name (scenarios/NAME.json) or JSON file")
-    s.add_argument("--policy", default=None, help="policy of every robot: straight, social_force, orca or a checkpoint name (default: the best shipped one)")
+    s.add_argument("--scenario", default="paper_default", help="scenario name (shipped, or WORKSPACE/scenarios/NAME.json) or JSON file")
+    s.add_argument("--policy", default=None, help="policy of every robot: straight, social_force, orca or a checkpoint name (default: the best checkpoint)")
+    s.add_argument("--workspace", default=None, metavar="DIR", help="folder of your scenarios/, checkpoints/, runs/ and recordings/ (default: the current folder)")
     s.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=8000, help="port of the API and landing page")
     s.add_argument("--viser-port", type=int, default=8080, help="port of the viser scene (the next free one if taken)")
-    s.add_argument("--scenario-dir", default=None, help="folder of scenario files (default: the repository's scenarios/)")
-    s.add_argument("--checkpoint-dir", default=None, help="folder of checkpoints (default: the repository's checkpoints/)")
     s.add_argument("--play", action="store_true", help="start playing at once")
     sh = sub.add_parser("screenshot", help="save a screenshot of the sandbox (headless chromium), e.g. docs/sandbox.png")
     sh.add_argument("--out", default="docs/sandbox.png", help="PNG file to write")
     sh.add_argument("--scenario", default="paper_default", help="scenario name or JSON file")
     sh.add_argument("--policy", default=None, help="policy of every robot (default: the best shipped one)")
-    sh.add_argument("--checkpoint-dir", default=None, help="folder of checkpoints (default: the repository's checkpoints/)")
+    sh.add_argument("--workspace", default=None, metavar="DIR", help="folder of your scenarios/ and checkpoints/ (default: the current folder)")
     sh.add_argument("--steps", type=int, default=14, help="steps to play before the shot")
     sh.add_argument("--seed", type=int, default=0)
     sh.add_argument("--all-robots", action="store_true", help="overlays for every robot, not only the selected one")
@@ -41,7 +43,7 @@ def cmd_screenshot(args) -> int:
     from .shots import screenshot
 
     torch.set_num_threads(1)
-    out = screenshot(args.out, args.scenario, args.policy, args.checkpoint_dir, steps=args.steps, seed=args.seed, all_robots=args.all_robots)
+    out = screenshot(args.out, args.scenario, args.policy, args.workspace, steps=args.steps, seed=args.seed, all_robots=args.all_robots)
     print(f"wrote {out}")
     return 0
 
@@ -59,7 +61,7 @@ def cmd_serve(args) -> int:
     try:
         app = create_app(
             args.scenario, policy=args.policy, seed=args.seed, host=args.host, viser_port=args.viser_port,
-            scenario_dir=args.scenario_dir, checkpoint_dir=args.checkpoint_dir, autoplay=args.play,
+            workspace=args.workspace, autoplay=args.play,
         )  # fmt: skip
     except (ScenarioError, ValueError, KeyError) as e:
         print(f"hamron-viz: {e}", file=sys.stderr)
@@ -76,6 +78,7 @@ def cmd_serve(args) -> int:
             sb = app.state.sandbox
             print(f"hamron sandbox: {sb.scenario.name}, {sb.sim.R} robots running {', '.join(sorted(set(sb.policy_specs)))}", flush=True)
             print(f"  scene (viser):        http://{host}:{app.state.viser_port}", flush=True)
+            print(f"  workspace:            {app.state.catalog.workspace.root}", flush=True)
             print(f"  landing page and API: http://{host}:{args.port}/  (OpenAPI: http://{host}:{args.port}/docs)", flush=True)
 
     server.startup = startup

@@ -28,7 +28,6 @@ from hamron.sim.scenario import Scenario, format_validation_error
 from hamron.sim.spawn import GenerationError
 from hamron.sim.state import State
 
-KINDS = ("obstacle", "wall", "human", "human_goal", "robot", "robot_goal")
 EntityRef = tuple[str, int]
 PICK_DISTANCE = 0.8  # a click this close to an entity (m, beyond its radius) selects it
 

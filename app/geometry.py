@@ -70,12 +70,3 @@ def ground_point(ray_origin, ray_direction) -> tuple[float, float] | None:
     p = o + t * d
     return float(p[0]), float(p[1])
 
-
-def segments_xy(a: np.ndarray, b: np.ndarray, z: float | np.ndarray) -> np.ndarray:
-    """Line segments from ``a [..., 2]`` to ``b [..., 2]`` at height z, flattened to viser's [M, 2, 3]."""
-    a = np.asarray(a, dtype=np.float32).reshape(-1, 2)
-    b = np.asarray(b, dtype=np.float32).reshape(-1, 2)
-    out = np.empty((len(a), 2, 3), dtype=np.float32)
-    out[:, 0, :2], out[:, 1, :2] = a, b
-    out[:, :, 2] = np.asarray(z, dtype=np.float32).reshape(-1, 1) if np.ndim(z) else z
-    return out

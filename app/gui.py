@@ -14,10 +14,12 @@ from typing import Any
 import numpy as np
 import viser
 
-from hamron.sim.scenario import ScenarioError, check_name, load_scenario, save_scenario
+from hamron import palette
+from hamron.sim.scenario import ScenarioError
 from hamron.sim.simulator import REWARD_TERMS
 
 from . import editor
+from .catalog import ReadOnlyError
 from .editor import EditError, EntityRef
 from .geometry import ground_point
 from .sandbox import STATUS_TEXT, Sandbox, WorldSnapshot
@@ -53,6 +55,10 @@ class EditorTools:
         self.last_message = ""
 
     # ------------------------------------------------------------------ tools
+    def set_radius(self, radius: float) -> None:
+        """The radius (m) of the obstacles the obstacle tool adds."""
+        self.radius = float(radius)
+
     def set_tool(self, tool: str) -> None:
         if tool not in TOOLS:
             raise ValueError(f"unknown tool {tool!r}; tools: {', '.join(TOOLS)}")
@@ -217,209 +223,181 @@ class EditorTools:
             self._gizmo.position = (x, y, 0.6)
 
 
+OVERLAY_LABELS = {
+    "lidar": "LiDAR rays", "lidar_hits": "LiDAR as hit points", "fov1": "FoV1 wedge (LiDAR)",
+    "fov2": "FoV2 range (detector)", "predictions": "Predicted trajectories",
+    "attention": "Gumbel-attention edges", "hide_dropped": "Hide dropped edges", "trails": "Trails",
+    "goals": "Goals", "labels": "Robot labels", "all_robots": "Overlays for all robots",
+}  # fmt: skip
+TOOL_BUTTONS = {
+    "obstacle": ("Add obstacle", viser.Icon.CIRCLE_PLUS),
+    "wall": ("Add wall", viser.Icon.LINE),
+    "human": ("Add human", viser.Icon.USER_PLUS),
+    "robot": ("Add robot", viser.Icon.ROBOT),
+    "select": ("Select / drag", viser.Icon.POINTER),
+    "none": ("Stop editing", viser.Icon.HAND_STOP),
+}
+
+
 class SandboxGui:
     """Builds the GUI panel and keeps it in step with the sandbox."""
 
     def __init__(self, server: viser.ViserServer, sandbox: Sandbox, scene: SceneView):
         self.server, self.sb, self.scene = server, sandbox, scene
-        self.tools = EditorTools(sandbox, server, self._report)
-        self._layout = None
+        self.tools = EditorTools(sandbox, server, self.notify)
+        self._layout: int | None = None  # the layout the robot dropdown was built for
+        sb, cat = sandbox, sandbox.catalog
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
         gui.main_panel.dock_right()  # the scene keeps the rest of the window
         tabs = gui.add_tab_group()
         with tabs.add_tab("Run", viser.Icon.PLAYER_PLAY):
-            self._run_tab(gui)
+            self.status_md = gui.add_markdown("")
+            gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, color="green").on_click(lambda e: self._guard(lambda c: sb.play(), e.client))
+            gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE).on_click(lambda _: sb.pause())
+            gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT).on_click(lambda _: sb.step())
+            b_reset = gui.add_button("Reset", icon=viser.Icon.REFRESH)
+            self.speed = gui.add_slider("Speed (x real time)", min=0.25, max=8.0, step=0.25, initial_value=sb.speed)
+            self.seed = gui.add_number("Seed", initial_value=sb.seed, step=1)
+            self.loop = gui.add_checkbox("Loop episodes", initial_value=sb.loop)
+            b_reset.on_click(lambda e: self._guard(lambda c: sb.reset(int(self.seed.value)), e.client))
+            self.speed.on_update(self._speed_changed)
+            self.loop.on_update(self._loop_changed)
+            self.robot = gui.add_dropdown("Robot", options=["0"], initial_value="0")
+            self.robot.on_update(self._robot_changed)
+            names = cat.policy_names()
+            first = sb.policy_specs[0] if sb.policy_specs[0] in names else names[0]
+            self.policy = gui.add_dropdown("Policy", options=names, initial_value=first)
+            self.apply_to = gui.add_dropdown("Apply to", options=["all robots", "selected robot"], initial_value="all robots")
+            gui.add_button("Apply policy", icon=viser.Icon.ROBOT).on_click(self._apply_policy)
+            self.metrics_md = gui.add_markdown("")
+            z = np.zeros(2)
+            self.plot = gui.add_uplot(
+                (np.arange(2, dtype=np.float64), z, z, z, z),
+                ({"label": "t"}, *({"label": k.split("/")[1], "stroke": c, "width": 1.5} for k, c in zip(REWARD_TERMS, palette.REWARD_TERMS, strict=True))),
+                title="Reward terms (selected robot)", aspect=1.6,
+            )  # fmt: skip
         with tabs.add_tab("Overlays", viser.Icon.LAYERS_INTERSECT):
-            self._overlay_tab(gui)
+            self.overlay_boxes = {key: gui.add_checkbox(label, initial_value=getattr(scene.overlays, key)) for key, label in OVERLAY_LABELS.items()}
+            for key, box in self.overlay_boxes.items():
+                box.on_update(lambda e, key=key, box=box: scene.set_overlays(**{key: bool(box.value)}))
+            gui.add_markdown(
+                "Edges go from each robot to the humans and robots its interaction filter **keeps**; "
+                "thicker and redder = more attention. Drawn only for robots that run a HAMRON checkpoint."
+            )
         with tabs.add_tab("Editor", viser.Icon.PENCIL):
-            self._editor_tab(gui)
+            self.tool_md = gui.add_markdown(f"Tool: **{TOOLS['none']}**")
+            for tool, (label, icon) in TOOL_BUTTONS.items():
+                gui.add_button(label, icon=icon).on_click(lambda e, tool=tool: self._set_tool(tool, e.client))
+            self.radius = gui.add_slider("Obstacle radius (m)", min=0.1, max=1.5, step=0.05, initial_value=self.tools.radius)
+            self.radius.on_update(lambda e: self.tools.set_radius(self.radius.value))
+            gui.add_button("Delete selected", icon=viser.Icon.TRASH, color="red").on_click(lambda e: self.tools.delete_selected(e.client))
+            gui.add_button("Clear", icon=viser.Icon.ERASER).on_click(lambda e: self._guard(self.tools.clear, e.client))
+            gui.add_button("Randomise", icon=viser.Icon.DICE).on_click(lambda e: self.tools.randomise(None, client=e.client))
+            self.editor_md = gui.add_markdown("Editing turns a random scenario into its current draw (fixed entities).")
         with tabs.add_tab("Scenario", viser.Icon.FILE):
-            self._scenario_tab(gui)
+            self.name = gui.add_text("Name", initial_value=sb.scenario.name)
+            gui.add_button("Save as", icon=viser.Icon.DEVICE_FLOPPY).on_click(lambda e: self.save(self.name.value, e.client, confirmed=False))
+            files = cat.scenario_names() or ["(none)"]
+            self.load_dd = gui.add_dropdown("Scenario", options=files, initial_value=sb.scenario.name if sb.scenario.name in files else files[0])
+            gui.add_button("Load", icon=viser.Icon.FOLDER_OPEN).on_click(self._load)
+            self.file_md = gui.add_markdown("")
         server.scene.on_click()(self.tools.on_click)
 
-    # --------------------------------------------------------------------- tabs
-    def _run_tab(self, gui) -> None:
+    # ----------------------------------------------------------------- callbacks
+    # Inputs that the server sets to mirror the sandbox call back with no client: ignored.
+    def _speed_changed(self, e) -> None:
+        if e.client is not None:
+            self.sb.set_speed(self.speed.value)
+
+    def _loop_changed(self, e) -> None:
+        if e.client is not None:
+            self.sb.set_loop(self.loop.value)
+
+    def _robot_changed(self, e) -> None:
+        if e.client is not None:
+            self.sb.select(int(self.robot.value))
+
+    def _apply_policy(self, e) -> None:
         sb = self.sb
-        self.status_md = gui.add_markdown("")
-        b_play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, color="green")
-        b_pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
-        b_step = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
-        b_reset = gui.add_button("Reset", icon=viser.Icon.REFRESH)
-        b_play.on_click(lambda e: self._guard(lambda c: sb.play(), e.client))
-        b_pause.on_click(lambda _: sb.pause())
-        b_step.on_click(lambda _: sb.step())
-        self.speed = gui.add_slider("Speed (x real time)", min=0.25, max=8.0, step=0.25, initial_value=sb.speed)
-        self.seed = gui.add_number("Seed", initial_value=sb.seed, step=1)
-        self.loop = gui.add_checkbox("Loop episodes", initial_value=sb.loop)
-        b_reset.on_click(lambda e: self._guard(lambda c: sb.reset(int(self.seed.value)), e.client))
+        robot = None if self.apply_to.value == "all robots" else sb.selected
+        try:
+            name = sb.set_policy(robot, self.policy.value)
+        except (KeyError, ValueError, IndexError) as err:
+            self.notify("error", f"policy refused: {err}", e.client)
+            return
+        who = "every robot" if robot is None else f"robot {robot}"
+        self.notify("info", f"{who} now runs {name}", e.client)
 
-        @self.speed.on_update
-        def _(e) -> None:
-            if e.client is not None:
-                sb.set_speed(self.speed.value)
-
-        @self.loop.on_update
-        def _(e) -> None:
-            if e.client is not None:
-                with sb.lock:
-                    sb.loop = bool(self.loop.value)
-
-        self.robot = gui.add_dropdown("Robot", options=["0"], initial_value="0")
-
-        @self.robot.on_update
-        def _(e) -> None:
-            if e.client is not None:
-                sb.select(int(self.robot.value))
-
-        names = self.sb.catalog.policy_names()
-        self.policy = gui.add_dropdown("Policy", options=names, initial_value=sb.policy_specs[0] if sb.policy_specs[0] in names else names[0])
-        self.apply_to = gui.add_dropdown("Apply to", options=["all robots", "selected robot"], initial_value="all robots")
-        b_apply = gui.add_button("Apply policy", icon=viser.Icon.ROBOT)
-
-        @b_apply.on_click
-        def _(e) -> None:
-            robot = None if self.apply_to.value == "all robots" else sb.selected
-            try:
-                name = sb.set_policy(robot, self.policy.value)
-            except (KeyError, ValueError, IndexError) as err:
-                self._report("error", f"policy refused: {err}", e.client)
-                return
-            who = "every robot" if robot is None else f"robot {robot}"
-            self._report("info", f"{who} now runs {name}", e.client)
-
-        self.metrics_md = gui.add_markdown("")
-        x = np.arange(2, dtype=np.float64)
-        z = np.zeros(2)
-        colors = ("#d62728", "#2ca02c", "#1f77b4", "#9467bd")
-        self.plot = gui.add_uplot(
-            (x, z, z, z, z),
-            ({"label": "t"}, *({"label": k.split("/")[1], "stroke": c, "width": 1.5} for k, c in zip(REWARD_TERMS, colors, strict=True))),
-            title="Reward terms (selected robot)", aspect=1.6,
-        )  # fmt: skip
-
-    def _overlay_tab(self, gui) -> None:
-        ov = self.scene.overlays
-        labels = {
-            "lidar": "LiDAR rays", "lidar_hits": "LiDAR as hit points", "fov1": "FoV1 wedge (LiDAR)",
-            "fov2": "FoV2 range (detector)", "predictions": "Predicted trajectories",
-            "attention": "Gumbel-attention edges", "hide_dropped": "Hide dropped edges", "trails": "Trails",
-            "goals": "Goals", "labels": "Robot labels", "all_robots": "Overlays for all robots",
-        }  # fmt: skip
-        self.overlay_boxes = {}
-        for key, label in labels.items():
-            box = gui.add_checkbox(label, initial_value=getattr(ov, key))
-
-            def cb(e, key=key, box=box) -> None:
-                with self.sb.lock:
-                    setattr(ov, key, bool(box.value))
-                    self.scene.redraw()
-
-            box.on_update(cb)
-            self.overlay_boxes[key] = box
-        gui.add_markdown(
-            "Edges go from each robot to the humans and robots its interaction filter **keeps**; "
-            "thicker and redder = more attention. Drawn only for robots that run a HAMRON checkpoint."
-        )
-
-    def _editor_tab(self, gui) -> None:
-        t = self.tools
-        self.tool_md = gui.add_markdown(f"Tool: **{TOOLS['none']}**")
-        buttons = {
-            "obstacle": ("Add obstacle", viser.Icon.CIRCLE_PLUS),
-            "wall": ("Add wall", viser.Icon.LINE),
-            "human": ("Add human", viser.Icon.USER_PLUS),
-            "robot": ("Add robot", viser.Icon.ROBOT),
-            "select": ("Select / drag", viser.Icon.POINTER),
-            "none": ("Stop editing", viser.Icon.HAND_STOP),
-        }
-        for tool, (label, icon) in buttons.items():
-            b = gui.add_button(label, icon=icon)
-            b.on_click(lambda e, tool=tool: self._set_tool(tool, e.client))
-        self.radius = gui.add_slider("Obstacle radius (m)", min=0.1, max=1.5, step=0.05, initial_value=t.radius)
-
-        @self.radius.on_update
-        def _(e) -> None:
-            t.radius = float(self.radius.value)
-
-        gui.add_button("Delete selected", icon=viser.Icon.TRASH, color="red").on_click(lambda e: t.delete_selected(e.client))
-        gui.add_button("Clear", icon=viser.Icon.ERASER).on_click(lambda e: self._guard(t.clear, e.client))
-        gui.add_button("Randomise", icon=viser.Icon.DICE).on_click(lambda e: t.randomise(None, client=e.client))
-        self.editor_md = gui.add_markdown("Editing turns a random scenario into its current draw (fixed entities).")
-
-    def _scenario_tab(self, gui) -> None:
-        sb = self.sb
-        self.name = gui.add_text("Name", initial_value=sb.scenario.name)
-        b_save = gui.add_button("Save as", icon=viser.Icon.DEVICE_FLOPPY)
-        self.load_dd = gui.add_dropdown("Scenario", options=sb.catalog.scenario_names() or ["(none)"], initial_value=sb.scenario.name if sb.scenario.name in sb.catalog.scenario_names() else (sb.catalog.scenario_names() or ["(none)"])[0])
-        b_load = gui.add_button("Load", icon=viser.Icon.FOLDER_OPEN)
-        self.file_md = gui.add_markdown("")
-
-        @b_save.on_click
-        def _(e) -> None:
-            self._save(self.name.value, e.client, confirmed=False)
-
-        @b_load.on_click
-        def _(e) -> None:
-            name = self.load_dd.value
-            try:
-                sc = load_scenario(name, sb.catalog.scenario_dir)
-                sb.load(sc)
-            except (ScenarioError, EditError) as err:
-                self._report("error", f"load refused: {err}", e.client)
-                return
-            self.name.value = sc.name
-            self._report("info", f"loaded {name}", e.client)
+    def _load(self, e) -> None:
+        name = self.load_dd.value
+        try:
+            sc = self.sb.catalog.load_scenario(name)
+            self.sb.load(sc)
+        except (ScenarioError, EditError) as err:
+            self.notify("error", f"load refused: {err}", e.client)
+            return
+        self.name.value = sc.name
+        self.notify("info", f"loaded {name}", e.client)
 
     # ----------------------------------------------------------------- actions
     def _guard(self, fn, client) -> None:
         try:
             fn(client)
         except EditError as e:
-            self._report("error", str(e), client)
+            self.notify("error", str(e), client)
 
     def _set_tool(self, tool: str, client) -> None:
         try:
             self.tools.set_tool(tool)
         except EditError as e:
-            self._report("error", str(e), client)
+            self.notify("error", str(e), client)
         self.tool_md.content = f"Tool: **{TOOLS[self.tools.tool]}**"
 
-    def _save(self, name: str, client, confirmed: bool) -> None:
+    def save(self, name: str, client=None, confirmed: bool = False) -> None:
+        """Save the live scenario as the workspace's ``scenarios/NAME.json``; overwriting the
+        user's own file needs ``confirmed`` (a client is asked in a dialog); a shipped name is
+        refused (shipped scenarios are read-only)."""
         sb = self.sb
         try:
-            check_name(name)
+            entry = sb.catalog.scenario_entry(name)
         except ScenarioError as e:
-            self._report("error", str(e), client)
+            self.notify("error", str(e), client)
             return
-        exists = sb.catalog.scenario_path(name).exists()
+        if entry is not None and entry.shipped:
+            self.notify("error", f"{name} is a shipped scenario (read-only): save a copy under another name", client)
+            return
+        exists = entry is not None
         if exists and not confirmed and client is not None:
-            shipped = name in sb.catalog.shipped
             with client.gui.add_modal("Overwrite?") as modal:
-                what = "a scenario shipped with hamron" if shipped else "an existing scenario"
-                client.gui.add_markdown(f"`{name}` is {what}. Overwrite it?")
+                client.gui.add_markdown(f"`{name}` is an existing scenario. Overwrite it?")
                 yes = client.gui.add_button("Overwrite", color="red")
                 no = client.gui.add_button("Cancel")
 
                 @yes.on_click
                 def _(_e) -> None:
                     modal.close()
-                    self._save(name, client, confirmed=True)
+                    self.save(name, client, confirmed=True)
 
                 no.on_click(lambda _e: modal.close())
             return
         if exists and not confirmed:
-            self._report("error", f"{name} exists; confirm to overwrite", client)
+            self.notify("error", f"{name} exists; confirm to overwrite", client)
             return
-        with sb.lock:
-            sc = sb.scenario.model_copy(update={"name": name})
-            path = save_scenario(sc, sb.catalog.scenario_dir, name)
+        sc = sb.scenario.model_copy(update={"name": name})
+        try:
+            path, _ = sb.catalog.save_scenario(sc, name)
+        except ReadOnlyError as e:  # a shipped scenario appeared since the check
+            self.notify("error", str(e), client)
+            return
         names = sb.catalog.scenario_names()
         self.load_dd.options = names
         self.load_dd.value = name
-        self._report("info", f"saved {path.name}", client)
+        self.notify("info", f"saved {path.name}", client)
 
-    def _report(self, level: str, text: str, client) -> None:
+    def notify(self, level: str, text: str, client=None) -> None:
+        """Show a message in the editor and file tabs and as a notification: to ``client``, or to
+        every client when None (a message from the sandbox: its message listener)."""
         mark = "**Refused.** " if level == "error" else ""
         md = f"{mark}{text}"
         self.editor_md.content = md
@@ -450,21 +428,21 @@ class SandboxGui:
         state = "playing" if s.playing else ("episode over" if s.episode_over else "paused")
         self.status_md.content = (
             f"**{s.scenario.name}** · episode {s.episode} · {state}  \n"
-            f"t = {m['time_s']:.2f} s ({m['t']}/{m['max_steps']}) · {m['tick_rate']:.1f} ticks/s"
+            f"t = {m.time_s:.2f} s ({m.t}/{m.max_steps}) · {m.tick_rate:.1f} ticks/s"
         )
         rows = ["| robot | status | policy |", "|---|---|---|"]
         for i in range(len(s.robot_pos)):
             mark = " ◀" if i == s.selected else ""
             rows.append(f"| R{i}{mark} | {STATUS_TEXT[int(s.status[i])]} | {s.policies[i]} |")
-        tot = m["total"]
+        tot = m.total
+        total_intrusion = "n/a" if tot.intrusion_ratio is None else f"{tot.intrusion_ratio:.1f}%"
         self.metrics_md.content = (
-            f"This episode: {m['running']} running, {m['arrived']} arrived, {m['collided']} collided, "
-            f"{m['timed_out']} timed out; intrusion ratio {100 * m['episode_intrusion_ratio']:.1f}%  \n"
-            f"All episodes ({tot['robot_episodes']} robot-episodes): {tot['successes']} successes, "
-            f"{tot['collisions']} collisions, {tot['timeouts']} timeouts; intrusion ratio "
-            f"{100 * tot['intrusion_ratio']:.1f}%\n\n" + "\n".join(rows)
+            f"This episode: {m.running} running, {m.arrived} arrived, {m.collided} collided, "
+            f"{m.timed_out} timed out; intrusion ratio {m.episode_intrusion_ratio:.1f}%  \n"
+            f"All episodes ({tot.robot_episodes} robot-episodes): {tot.successes} successes, "
+            f"{tot.collisions} collisions, {tot.timeouts} timeouts; intrusion ratio {total_intrusion}\n\n" + "\n".join(rows)
         )
-        terms = sb.terms[:, s.selected] if len(sb.terms) else np.zeros((0, len(REWARD_TERMS)))
+        terms = s.terms[:, s.selected]  # [T, 4]
         if len(terms) >= 2:
             x = np.arange(1, len(terms) + 1, dtype=np.float64)
             self.plot.data = (x, *(terms[:, k].astype(np.float64) for k in range(terms.shape[1])))
@@ -482,9 +460,4 @@ class SandboxGui:
             self.load_dd.options = files
 
 
-def notify_all(server: viser.ViserServer, title: str, body: str, color: str = "blue") -> None:
-    for c in server.get_clients().values():
-        c.add_notification(title, body, auto_close_seconds=5.0, color=color)
-
-
-__all__ = ["EditorTools", "SandboxGui", "TOOLS", "notify_all"]
+__all__ = ["EditorTools", "SandboxGui", "TOOLS"]

@@ -5,7 +5,9 @@ click callbacks and the FastAPI handlers all call these methods, and each takes 
 whole read-modify-publish. After every change the sandbox builds a :class:`WorldSnapshot`
 (references to the new, never-mutated state arrays plus small copies) and hands it to its
 listeners (the scene, the GUI) while still holding the lock, so a drawn frame is always one
-consistent state.
+consistent state. Other modules go through the methods only: they subscribe with
+:meth:`Sandbox.add_listener` (frames) and :meth:`Sandbox.on_message` (messages for the user), and
+change the world with ``play``, ``set_loop``, ``edit``, ... .
 
 Episodes run in evaluation's ``remove`` end mode: a robot that arrives or collides leaves the
 world (other robots' sensors stop seeing it) and is drawn faded where it finished, with its
@@ -23,36 +25,26 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
 from hamron.policy.base import Policy
 from hamron.policy.hamron_net import HamronPolicy
 from hamron.policy.registry import load_policy
-from hamron.sim.detection import node_entity_table
-from hamron.sim.observation import node_trajectory
+from hamron.sim.metrics import COLLISIONS, EpisodeLog, intrusion_percent, outcome_counts
+from hamron.sim.observation import Observation, node_trajectory
 from hamron.sim.scenario import Scenario
-from hamron.sim.simulator import REWARD_TERMS, Simulator, StepOut
+from hamron.sim.simulator import REWARD_TERMS, Simulator
 from hamron.sim.spawn import GenerationError
-from hamron.sim.state import (
-    COLLISION_HUMAN,
-    COLLISION_OBSTACLE,
-    COLLISION_ROBOT,
-    COLLISION_WALL,
-    OUTCOME_NAMES,
-    RUNNING,
-    SUCCESS,
-    TIMEOUT,
-)
+from hamron.sim.state import OUTCOME_NAMES, RUNNING, SUCCESS, TIMEOUT, State
 
 from . import editor
 from .catalog import FALLBACK_POLICY, Catalog
+from .schema import HumanState, LiveMetrics, ObstacleState, RobotState, Totals, WallState, WorldState
 
 RESEED_TRIES = 20  # seeds tried when a random draw fails
 TRAIL_LENGTH = 16  # positions kept per body for the trails
-COLLISIONS = (COLLISION_HUMAN, COLLISION_ROBOT, COLLISION_OBSTACLE, COLLISION_WALL)
 STATUS_TEXT = {RUNNING: "running", SUCCESS: "arrived", TIMEOUT: "timeout"} | {
     c: "collided (" + OUTCOME_NAMES[c].removeprefix("collision_") + ")" for c in COLLISIONS
 }
@@ -61,6 +53,11 @@ STATUS_TEXT = {RUNNING: "running", SUCCESS: "arrived", TIMEOUT: "timeout"} | {
 def sandbox_scenario(sc: Scenario) -> Scenario:
     """The scenario as the sandbox simulates it: evaluation's 'remove' end mode."""
     return sc.model_copy(update={"sim": sc.sim.model_copy(update={"end_mode": "remove"})})
+
+
+def sandbox_simulator(sc: Scenario) -> Simulator:
+    """One environment of ``sc`` in the 'remove' end mode, held on its last frame when it ends."""
+    return Simulator(sandbox_scenario(sc), 1, auto_reset=False)
 
 
 @dataclass
@@ -92,6 +89,7 @@ class WorldSnapshot:
     lidar_fov: float  # rad
     detection_fov: float  # rad
     detection_range: float
+    terms: np.ndarray  # [T, R, 4] this episode's reward terms (REWARD_TERMS), oldest first
     trajectories: np.ndarray  # [R, N, horizon+1, 2] node trajectories, robot frame
     mask: np.ndarray  # [R, N] bool
     node_kind: np.ndarray  # [R, N] 0 ego, 1 robot, 2 human
@@ -105,78 +103,75 @@ class WorldSnapshot:
     policies: list[str]
 
 
-@dataclass
-class Counters:
-    episodes: int = 0  # finished episodes
-    robot_episodes: int = 0
-    successes: int = 0
-    collisions: int = 0
-    timeouts: int = 0
-    steps: int = 0  # robot-steps of finished robot-episodes
-    intrusions: int = 0
-
-
-@dataclass
 class Sandbox:
     """The live world. Construct, then call methods from any thread."""
 
-    scenario: Scenario
-    catalog: Catalog = field(default_factory=Catalog)
-    policy: str | None = None  # the policy of every robot at start (None: the best shipped one)
-    seed: int = 0
-
-    def __post_init__(self) -> None:
+    def __init__(self, scenario: Scenario, catalog: Catalog | None = None, policy: str | None = None, seed: int = 0):
+        """``policy``: the policy of every robot at start (None: the best shipped one)."""
         self.lock = threading.RLock()
-        self.listeners: list[Callable[[WorldSnapshot], None]] = []
-        self.message_listeners: list[Callable[[str, str], None]] = []
-        self.layout = 0
+        self.catalog = Catalog() if catalog is None else catalog
+        self._frame_listeners: list[Callable[[WorldSnapshot], None]] = []
+        self._message_listeners: list[Callable[[str, str], None]] = []
         self.playing = False
         self.speed = 1.0  # x real time
         self.loop = False
         self.selected = 0
-        self.counters = Counters()
-        self.episode = 0
+        self.log = EpisodeLog(dt=scenario.sim.dt)  # every finished robot-episode, as `hamron simulate` logs them
+        self.episodes_finished = 0
         self.tick_times: list[float] = []
-        self.policies: dict[str, Policy] = {}
-        self._policy_paths: dict[str, str] = {}
-        spec = self.policy or self.best_policy()
-        self.default_policy = FALLBACK_POLICY
-        self.generation = editor.generation_of(self.scenario)
-        self._install(self.scenario, keep_policies=False)
+        self.policies: dict[str, Policy] = {}  # loaded policies by name
+        self.default_policy = FALLBACK_POLICY  # the policy of robots an edit adds
+        self.generation = editor.generation_of(scenario)  # what "randomise" draws from
+        # The world; _install replaces it when the scenario changes.
+        self.scenario = scenario
+        self.sim = sandbox_simulator(scenario)
+        self.layout = 1
+        self.policy_specs = [FALLBACK_POLICY] * self.sim.R
+        self.node_kind, self.node_index = self.sim.node_table  # [R, N] each
+        # The episode; _start_episode_locked fills in the placeholders below.
+        self.episode = 0
+        self.seed, self.rng, self.state, self.obs = self._draw(seed)
+        self.initial_state = self.state  # what editing a random scenario turns into fixed entities
+        self.episode_over = False
+        self.status = np.empty(0, np.int8)  # [R] outcome codes, RUNNING while in the world
+        self.robot_trail: list[np.ndarray] = []  # [R, 2] positions, oldest first
+        self.human_trail: list[np.ndarray] = []  # [H, 2]
+        self.terms = np.empty((0, 0, len(REWARD_TERMS)))  # [T, R, 4]
+        # What the policies decided for the state shown; the next step applies ``actions``.
+        self.actions = np.empty((0, 2))  # [R, 2]
+        self.attention = np.empty((0, 0), np.float32)  # [R, N] (nan where not learned)
+        self.keep = np.empty((0, 0), np.float32)  # [R, N] 0/1 (nan where not learned)
+        self.learned = np.empty(0, bool)  # [R]
+        spec = policy or self.best_policy()
         try:
             self._set_policy_locked(None, spec)
         except (KeyError, ValueError) as e:
-            self._message("warning", f"policy {spec!r} could not be used ({e}); running {FALLBACK_POLICY}")
-        self._reset_locked(self.seed)
+            self.notify("warning", f"policy {spec!r} could not be used ({e}); running {FALLBACK_POLICY}")
+        self._start_episode_locked()
 
     # ----------------------------------------------------------------- listing
     def best_policy(self) -> str:
         return self.catalog.best_checkpoint() or FALLBACK_POLICY
 
     # ---------------------------------------------------------------- installing
-    def _install(self, scenario: Scenario, keep_policies: bool = True) -> None:
+    def _install(self, scenario: Scenario) -> None:
         """Make ``scenario`` the live one (new simulator); robots beyond the old count get the
         default policy. Does not reset."""
-        old_specs = getattr(self, "policy_specs", [])
-        old_cfg = self.sim.cfg if hasattr(self, "sim") else None
+        old_cfg = self.sim.cfg
         self.scenario = scenario
-        self.sim = Simulator(sandbox_scenario(scenario), 1, auto_reset=False)
+        self.sim = sandbox_simulator(scenario)
         fresh = old_cfg != self.sim.cfg  # policies hold the simulator settings: rebuild if they changed
         R = self.sim.R
-        if keep_policies:
-            self.policy_specs = [old_specs[i] if i < len(old_specs) else self.default_policy for i in range(R)]
-        else:
-            self.policy_specs = [FALLBACK_POLICY] * R
+        self.policy_specs = [self.policy_specs[i] if i < len(self.policy_specs) else self.default_policy for i in range(R)]
         # A learned policy must still fit the (maybe new) sensor settings.
         for spec in set(self.policy_specs):
             try:
                 self._policy(spec, fresh=fresh)
             except (KeyError, ValueError) as e:
-                self._message("warning", f"policy {spec} cannot run here ({e}); using {FALLBACK_POLICY}")
+                self.notify("warning", f"policy {spec} cannot run here ({e}); using {FALLBACK_POLICY}")
                 self.policy_specs = [FALLBACK_POLICY if s == spec else s for s in self.policy_specs]
         self.selected = min(self.selected, R - 1)
-        kind, index = node_entity_table(self.sim.R, self.sim.H)
-        self.node_kind, self.node_index = kind, index
+        self.node_kind, self.node_index = self.sim.node_table  # [R, N] each
         self.layout += 1
 
     def _policy(self, spec: str, fresh: bool = False) -> Policy:
@@ -250,6 +245,18 @@ class Sandbox:
         with self.lock:
             self.speed = float(np.clip(speed, 0.05, 100.0))
 
+    def set_loop(self, on: bool) -> None:
+        """With ``on``, playback starts the next episode when one ends."""
+        with self.lock:
+            self.loop = bool(on)
+
+    def stop_on_error(self, error: Exception) -> None:
+        """Pause after the playback loop failed, and say why. Publishes nothing: a listener may be
+        what failed."""
+        with self.lock:
+            self.playing = False
+        self.notify("error", f"simulation stopped: {type(error).__name__}: {error}")
+
     def select(self, robot: int) -> None:
         with self.lock:
             if not 0 <= robot < self.sim.R:
@@ -263,28 +270,34 @@ class Sandbox:
             self._publish()
 
     def _reset_locked(self, seed: int) -> None:
-        # A crowded random scenario can fail to draw for some seeds: take the next ones.
+        self.seed, self.rng, self.state, self.obs = self._draw(seed)
+        self._start_episode_locked()
+
+    def _draw(self, seed: int) -> tuple[int, np.random.Generator, State, Observation]:
+        """A reset of the simulator with ``seed``: (seed used, its generator, state, observation).
+        A crowded random scenario can fail to draw for some seeds: the next ones are tried."""
         for k in range(RESEED_TRIES):
+            rng = np.random.default_rng(seed + k)
             try:
-                rng = np.random.default_rng(seed + k)
                 state, obs = self.sim.reset(rng)
-                break
             except GenerationError as e:
                 err = e
-        else:
-            raise editor.EditError(f"the scenario could not be drawn with seeds {seed}..{seed + RESEED_TRIES - 1}: {err}")
-        if k:
-            self._message("warning", f"seed {seed} gives no valid draw of this scenario; seed {seed + k} is used")
-        self.seed, self.rng, self.state, self.obs = seed + k, rng, state, obs
+                continue
+            if k:
+                self.notify("warning", f"seed {seed} gives no valid draw of this scenario; seed {seed + k} is used")
+            return seed + k, rng, state, obs
+        raise editor.EditError(f"the scenario could not be drawn with seeds {seed}..{seed + RESEED_TRIES - 1}: {err}")
+
+    def _start_episode_locked(self) -> None:
+        """Begin the episode of the state just drawn."""
+        R = self.sim.R
         self.initial_state = self.state
-        self.last_out: StepOut | None = None
-        self.status = np.full(self.sim.R, RUNNING, np.int8)
+        self.status = np.full(R, RUNNING, np.int8)
         self.episode_over = False
         self.episode += 1
         self.robot_trail = [self.state.robot_pos[0].copy()]
         self.human_trail = [self.state.human_pos[0].copy()]
-        self.terms = np.zeros((0, self.sim.R, len(REWARD_TERMS)))
-        self.episode_counted = False
+        self.terms = np.zeros((0, R, len(REWARD_TERMS)))
         for p in self.policies.values():
             p.reset()
         self._act_locked()
@@ -307,25 +320,17 @@ class Sandbox:
 
     def _step_locked(self) -> None:
         st, out = self.sim.step(self.state, self.actions[None], self.rng)
-        self.state, self.obs, self.last_out = st, out.obs, out
+        self.state, self.obs = st, out.obs
         ended = out.outcome[0] != RUNNING
         self.status = np.where(ended & (self.status == RUNNING), out.outcome[0], self.status).astype(np.int8)
-        c = self.counters
-        for i in np.flatnonzero(ended):
-            o = out.outcome[0, i]
-            c.robot_episodes += 1
-            c.successes += int(o == SUCCESS)
-            c.collisions += int(o in COLLISIONS)
-            c.timeouts += int(o == TIMEOUT)
-            c.steps += int(out.ep_steps[0, i])
-            c.intrusions += int(out.ep_intrusions[0, i])
+        self.log.add(out.outcome[0], out.ep_steps[0], out.ep_length[0], out.ep_intrusions[0])
         self.robot_trail = (self.robot_trail + [st.robot_pos[0].copy()])[-TRAIL_LENGTH:]
         self.human_trail = (self.human_trail + [st.human_pos[0].copy()])[-TRAIL_LENGTH:]
         terms = np.stack([out.terms[k][0] for k in REWARD_TERMS], -1)  # [R, 4]
         self.terms = np.concatenate([self.terms, terms[None]])[-self.sim.cfg.max_steps :]
         if out.env_done[0]:
             self.episode_over = True
-            c.episodes += 1
+            self.episodes_finished += 1
         for spec, idx in self._groups().items():
             self._policy(spec).reset(out.reset_agents[0, idx])
         if self.episode_over:
@@ -409,7 +414,7 @@ class Sandbox:
 
     def _swap_locked(self, scenario: Scenario) -> None:
         keys = ("scenario", "sim", "policy_specs", "layout", "node_kind", "node_index", "selected")
-        old = {k: getattr(self, k) for k in keys}
+        old = {k: getattr(self, k) for k in keys} | {"policies": dict(self.policies)}
         try:
             self._install(scenario)
             self._reset_locked(self.seed)
@@ -421,9 +426,36 @@ class Sandbox:
         self._publish()
 
     # ------------------------------------------------------------------ publishing
-    def _message(self, level: str, text: str) -> None:
-        for fn in list(self.message_listeners):
+    def add_listener(self, fn: Callable[[WorldSnapshot], None]) -> None:
+        """Call ``fn(snapshot)`` after every change (with the lock held), starting now."""
+        with self.lock:
+            self._frame_listeners.append(fn)
+            fn(self.snapshot())
+
+    def on_message(self, fn: Callable[[str, str], None]) -> None:
+        """Call ``fn(level, text)`` for what the sandbox has to tell the user (level 'info',
+        'warning' or 'error')."""
+        with self.lock:
+            self._message_listeners.append(fn)
+
+    def clear_listeners(self) -> None:
+        with self.lock:
+            self._frame_listeners.clear()
+            self._message_listeners.clear()
+
+    def notify(self, level: str, text: str) -> None:
+        """Tell the user something (the message listeners show it)."""
+        for fn in list(self._message_listeners):
             fn(level, text)
+
+    def _publish(self) -> None:
+        """Hand the listeners a snapshot of the world as it is now."""
+        with self.lock:
+            if not self._frame_listeners:
+                return
+            snap = self.snapshot()
+            for fn in list(self._frame_listeners):
+                fn(snap)
 
     def snapshot(self) -> WorldSnapshot:
         with self.lock:
@@ -439,94 +471,61 @@ class Sandbox:
                 walls=st.walls[0], lidar=self.obs.lidar[0], ray_angles=sim.ray_angles,
                 lidar_range=cfg.lidar.max_range, lidar_fov=np.deg2rad(cfg.lidar.fov_deg),
                 detection_fov=np.deg2rad(cfg.detection.fov_deg), detection_range=cfg.detection.max_range,
-                trajectories=node_trajectory(self.obs.nodes[0]), mask=self.obs.mask[0],
+                terms=self.terms, trajectories=node_trajectory(self.obs.nodes[0]), mask=self.obs.mask[0],
                 node_kind=self.node_kind, node_index=self.node_index, learned=self.learned.copy(),
                 attention=self.attention.copy(), keep=self.keep.copy(),
                 robot_trail=np.stack(self.robot_trail), human_trail=np.stack(self.human_trail),
                 selected=self.selected, policies=list(self.policy_specs),
             )  # fmt: skip
 
-    def _publish(self) -> None:
-        if not self.listeners:
-            return
-        snap = self.snapshot()
-        for fn in list(self.listeners):
-            fn(snap)
-
     # ----------------------------------------------------------------- reporting
-    def metrics(self) -> dict[str, Any]:
-        """Live figures: this episode's robots, and totals over finished robot-episodes."""
+    def metrics(self) -> LiveMetrics:
+        """Live figures: this episode's robots, and totals over finished robot-episodes (the
+        episode log that ``hamron simulate`` summarises, so intrusion ratios mean the same)."""
         with self.lock:
-            st = self.state
-            s = self.status
-            running = s == RUNNING
-            steps = self.counters.steps + int(st.ep_steps[0][running].sum())
-            intr = self.counters.intrusions + int(st.ep_intrusions[0][running].sum())
-            ep_steps = int(st.ep_steps[0].sum())
-            c = self.counters
-            return {
-                "t": int(st.t[0]),
-                "time_s": float(st.t[0] * self.sim.cfg.dt),
-                "max_steps": self.sim.cfg.max_steps,
-                "episode": self.episode,
-                "episode_over": self.episode_over,
-                "running": int(running.sum()),
-                "arrived": int((s == SUCCESS).sum()),
-                "collided": int(np.isin(s, COLLISIONS).sum()),
-                "timed_out": int((s == TIMEOUT).sum()),
-                "episode_intrusion_ratio": float(st.ep_intrusions[0].sum() / ep_steps) if ep_steps else 0.0,
-                "total": {
-                    "episodes": c.episodes,
-                    "robot_episodes": c.robot_episodes,
-                    "successes": c.successes,
-                    "collisions": c.collisions,
-                    "timeouts": c.timeouts,
-                    "intrusion_ratio": intr / steps if steps else 0.0,
-                },
-                "tick_rate": self.tick_rate(),
-            }
+            st, s = self.state, self.status
+            now, total = outcome_counts(s), self.log.counts()
+            return LiveMetrics(
+                t=int(st.t[0]), time_s=float(st.t[0] * self.sim.cfg.dt), max_steps=self.sim.cfg.max_steps,
+                episode=self.episode, episode_over=self.episode_over, running=int((s == RUNNING).sum()),
+                arrived=now["success"], collided=now["collision"], timed_out=now["timeout"],
+                episode_intrusion_ratio=float(np.mean(intrusion_percent(st.ep_intrusions[0], st.ep_steps[0]))),
+                total=Totals(
+                    episodes=self.episodes_finished, robot_episodes=len(self.log), successes=total["success"],
+                    collisions=total["collision"], timeouts=total["timeout"],
+                    intrusion_ratio=self.log.mean_intrusion_percent(),
+                ),
+                tick_rate=self.tick_rate(),
+            )  # fmt: skip
 
-    def state_json(self) -> dict[str, Any]:
-        """The live world as JSON-ready data (``GET /api/state``)."""
+    def world_state(self) -> WorldState:
+        """The live world (``GET /api/state``)."""
         with self.lock:
             st, sc = self.state, self.scenario
-            r = lambda a: np.round(np.asarray(a, dtype=float), 4).tolist()  # noqa: E731
-            robots = []
-            for i in range(self.sim.R):
-                robots.append({
-                    "index": i,
-                    "position": r(st.robot_pos[0, i]),
-                    "velocity": r(st.robot_vel[0, i]),
-                    "yaw": round(float(st.robot_yaw[0, i]), 4),
-                    "goal": r(st.robot_goal[0, i]),
-                    "radius": float(st.robot_radius[0, i]),
-                    "active": bool(st.robot_active[0, i]),
-                    "status": STATUS_TEXT[int(self.status[i])],
-                    "outcome": OUTCOME_NAMES[int(self.status[i])],
-                    "policy": self.policy_specs[i],
-                    "learned": bool(self.learned[i]),
-                })  # fmt: skip
+            r = lambda a: tuple(np.round(np.asarray(a, dtype=float), 4).tolist())  # noqa: E731
+            robots = [
+                RobotState(
+                    index=i, position=r(st.robot_pos[0, i]), velocity=r(st.robot_vel[0, i]),
+                    yaw=round(float(st.robot_yaw[0, i]), 4), goal=r(st.robot_goal[0, i]),
+                    radius=float(st.robot_radius[0, i]), active=bool(st.robot_active[0, i]),
+                    status=STATUS_TEXT[int(self.status[i])], outcome=OUTCOME_NAMES[int(self.status[i])],
+                    policy=self.policy_specs[i], learned=bool(self.learned[i]),
+                )
+                for i in range(self.sim.R)
+            ]  # fmt: skip
             humans = [
-                {"index": h, "position": r(st.human_pos[0, h]), "velocity": r(st.human_vel[0, h]),
-                 "goal": r(st.human_goal[0, h]), "radius": float(st.human_radius[0, h])}
+                HumanState(index=h, position=r(st.human_pos[0, h]), velocity=r(st.human_vel[0, h]),
+                           goal=r(st.human_goal[0, h]), radius=float(st.human_radius[0, h]))
                 for h in range(self.sim.H)
             ]  # fmt: skip
-            return {
-                "scenario": sc.name,
-                "fixed": editor.is_fixed(sc),
-                "arena_size": sc.arena_size,
-                "seed": self.seed,
-                "playing": self.playing,
-                "speed": self.speed,
-                "loop": self.loop,
-                "selected": self.selected,
-                "layout": self.layout,
-                "robots": robots,
-                "humans": humans,
-                "obstacles": [{"index": k, "position": r(o[:2]), "radius": round(float(o[2]), 4)} for k, o in enumerate(st.obstacles[0])],
-                "walls": [{"index": k, "start": r(w[:2]), "end": r(w[2:]), "border": k < 4} for k, w in enumerate(st.walls[0])],
-                "metrics": self.metrics(),
-            }
+            return WorldState(
+                scenario=sc.name, fixed=editor.is_fixed(sc), arena_size=sc.arena_size, seed=self.seed,
+                playing=self.playing, speed=self.speed, loop=self.loop, selected=self.selected,
+                layout=self.layout, robots=robots, humans=humans,
+                obstacles=[ObstacleState(index=k, position=r(o[:2]), radius=round(float(o[2]), 4)) for k, o in enumerate(st.obstacles[0])],
+                walls=[WallState(index=k, start=r(w[:2]), end=r(w[2:]), border=k < 4) for k, w in enumerate(st.walls[0])],
+                metrics=self.metrics(),
+            )  # fmt: skip
 
 
-__all__ = ["Sandbox", "WorldSnapshot", "sandbox_scenario"]
+__all__ = ["STATUS_TEXT", "Sandbox", "WorldSnapshot", "sandbox_scenario", "sandbox_simulator"]

@@ -16,34 +16,41 @@ it collided.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 import viser
 
+from hamron.palette import (
+    ARRIVED,
+    COLLIDED,
+    EDGE_DROPPED,
+    FOV1,
+    FOV2,
+    GRID,
+    GROUND,
+    HEADING,
+    HUMAN,
+    HUMAN_TRAIL,
+    OBSTACLE,
+    OTHER_ROBOT,
+    RAY_HIT,
+    RAY_MISS,
+    ROBOT,
+    ROBOT_TRAIL,
+    TIMED_OUT,
+    WALL,
+    edge_color,
+)
 from hamron.sim.detection import node_positions
+from hamron.sim.metrics import COLLISIONS
 from hamron.sim.state import RUNNING, SUCCESS
 
 from .geometry import robot_to_world, unit_box, unit_cylinder, yaw_wxyz
-from .sandbox import COLLISIONS, TRAIL_LENGTH, WorldSnapshot
-
-ROBOT = (215, 70, 0)
-OTHER_ROBOT = (225, 60, 160)
-HUMAN = (35, 95, 200)
-OBSTACLE = (100, 100, 105)
-WALL = (70, 70, 70)
-GROUND = (238, 236, 230)
-ARRIVED = (89, 161, 79)
-COLLIDED = (225, 87, 89)
-TIMED_OUT = (160, 160, 160)
-RAY_HIT = (214, 39, 40)
-RAY_MISS = (250, 200, 150)
-FOV1 = (242, 142, 43)
-FOV2 = (90, 110, 200)
-EDGE_LOW = np.array([235, 165, 0], np.float64)  # weak attention: amber
-EDGE_HIGH = np.array([150, 0, 40], np.float64)  # strong attention: dark crimson
-EDGE_DROPPED = (150, 150, 150)
+from .sandbox import TRAIL_LENGTH, WorldSnapshot
 
 CAMERA_FOV = math.radians(30.0)  # vertical field of view of the default camera
 HIDDEN_Z = -5.0  # unused slots are collapsed here, under the ground
@@ -58,9 +65,10 @@ DROPPED_WIDTH, DROPPED_OPACITY = 0.015, 0.35
 FADED = 0.35
 
 
-@dataclass
+@dataclass(frozen=True)
 class Overlays:
-    """What the scene draws on top of the world (each one a GUI toggle)."""
+    """What the scene draws on top of the world (each one a GUI toggle; change them with
+    :meth:`SceneView.set_overlays`)."""
 
     lidar: bool = True
     lidar_hits: bool = False  # draw the rays' hit points instead of the rays
@@ -88,7 +96,8 @@ class SceneView:
         self.h: dict[str, object] = {}
         self.sig: dict[str, object] = {}  # what each node was built for (counts)
         self.last: WorldSnapshot | None = None
-        self.edges: dict[str, np.ndarray] = {}
+        # Frames come from the sandbox (under its lock), overlay changes from the GUI's threads.
+        self.lock = threading.RLock()
         self._lidar_mode = self._fov_mode = self._pred_mode = None
         self.scene.set_up_direction("+z")
         self.scene.world_axes.visible = False
@@ -132,7 +141,7 @@ class SceneView:
             "/world/ground", color=GROUND, dimensions=(A, A, 0.02), position=(0.0, 0.0, -0.011),
             cast_shadow=False, receive_shadow=False))  # fmt: skip
         self._ensure("grid", A, lambda: add.add_line_segments(
-            "/world/grid", _grid(A), (205, 205, 200), thickness=1.0, thickness_units="screen"))  # fmt: skip
+            "/world/grid", _grid(A), GRID, thickness=1.0, thickness_units="screen"))  # fmt: skip
         self._ensure("walls", W, lambda: self._batched("/world/walls", self.box, W, WALL))
         self._ensure("obstacles", O, lambda: self._batched("/world/obstacles", self.cyl, O, OBSTACLE))
         self._ensure("humans", H, lambda: self._batched("/world/humans", self.cyl, H, HUMAN, opacity=1.0))
@@ -140,12 +149,12 @@ class SceneView:
         self._ensure("robots", R, lambda: self._batched("/world/robots", self.cyl, R, ROBOT, opacity=1.0))
         self._ensure("robot_goals", R, lambda: self._batched("/world/robot_goals", self.cyl, R, ROBOT, opacity=1.0))
         self._ensure("goal_poles", R, lambda: self._batched("/world/goal_poles", self.cyl, R, ROBOT))
-        self._ensure("heading", R, lambda: self._segments("/world/robot_heading", R, (40, 40, 40), 3.0))
+        self._ensure("heading", R, lambda: self._segments("/world/robot_heading", R, HEADING, 3.0))
         self._ensure("goal_lines", R, lambda: self._segments("/world/goal_lines", R, ROBOT, 1.0))
         self._ensure("labels", R, lambda: [
             add.add_label(f"/world/labels/r{i}", f"R{i}", position=(0, 0, HIDDEN_Z), font_screen_scale=0.8)
             for i in range(R)])  # fmt: skip
-        self._ensure("trails", (R, H), lambda: self._segments("/overlay/trails", (L - 1) * (R + H), (200, 200, 200), 2.0))
+        self._ensure("trails", (R, H), lambda: self._segments("/overlay/trails", (L - 1) * (R + H), ROBOT_TRAIL, 2.0))
         self._ensure("edges", (R, N), lambda: self._batched(
             "/overlay/attention", self.box, R * (N - 1), EDGE_DROPPED, opacity=1.0))  # fmt: skip
         if self.sig.get("camera") != A:
@@ -173,8 +182,8 @@ class SceneView:
 
     # ------------------------------------------------------------------ update
     def update(self, s: WorldSnapshot) -> None:
-        """Draw one frame (call with the sandbox lock held, or any consistent snapshot)."""
-        with self.server.atomic():
+        """Draw one frame (a sandbox listener)."""
+        with self.lock, self.server.atomic():
             if s.layout != self.layout:
                 self._build(s)
                 self._static(s)
@@ -186,9 +195,12 @@ class SceneView:
             self._trails(s)
         self.last = s
 
-    def redraw(self) -> None:
-        if self.last is not None:
-            self.update(self.last)
+    def set_overlays(self, **on: bool) -> None:
+        """Switch overlays (the :class:`Overlays` fields, by name) and redraw the last frame."""
+        with self.lock:
+            self.overlays = dataclasses.replace(self.overlays, **on)
+            if self.last is not None:
+                self.update(self.last)
 
     def shown(self, s: WorldSnapshot) -> np.ndarray:
         """Robots whose overlays are drawn."""
@@ -365,10 +377,9 @@ class SceneView:
         pos[~on] = (0.0, 0.0, HIDDEN_Z)
         scale = np.stack([length, width, np.full_like(length, 0.02)], -1)
         scale[~on] = 0.0
-        col = EDGE_LOW + (EDGE_HIGH - EDGE_LOW) * w[..., None]
+        col = edge_color(w)
         col[~kept] = EDGE_DROPPED
         opac = np.where(kept, 1.0, np.where(on, DROPPED_OPACITY, 0.0))
-        self.edges = {"visible": visible, "kept": kept, "dropped": dropped, "weight": w, "target": target}
         self._set(e, "batched_positions", pos.reshape(-1, 3).astype(np.float32))
         self._set(e, "batched_wxyzs", yaw_wxyz(np.arctan2(d[..., 1], d[..., 0]).reshape(-1)))
         self._set(e, "batched_scales", scale.reshape(-1, 3).astype(np.float32))
@@ -383,8 +394,8 @@ class SceneView:
         seg = np.zeros((cap, 2, 3), np.float32)
         seg[..., 2] = HIDDEN_Z
         cols = np.empty((cap, 2, 3), np.uint8)
-        cols[: (L - 1) * R] = (250, 190, 130)
-        cols[(L - 1) * R :] = (150, 175, 205)
+        cols[: (L - 1) * R] = ROBOT_TRAIL
+        cols[(L - 1) * R :] = HUMAN_TRAIL
         if self.overlays.trails and len(s.robot_trail) > 1:
             tr = np.concatenate([s.robot_trail, s.human_trail], 1)  # [l, R+H, 2]
             k = len(tr) - 1

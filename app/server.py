@@ -6,24 +6,41 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
-from fastapi import Body, FastAPI, HTTPException, Query
+from fastapi import Body, FastAPI, HTTPException, Response
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 
 from hamron.policy.checkpoint import CheckpointError
-from hamron.sim.scenario import SCENARIO_DIR, Scenario, ScenarioError, check_name, load_scenario, save_scenario
+from hamron.shipped import package_dir
+from hamron.sim.scenario import Scenario, ScenarioError, check_name
+from hamron.workspace import Workspace
 
 from . import editor
-from .catalog import DEFAULT_SCENARIO, REPO, Catalog, shipped_scenarios
+from .catalog import DEFAULT_SCENARIO, Catalog, ReadOnlyError
 from .editor import EditError
 from .sandbox import Sandbox
 from .scene import Overlays
+from .schema import (
+    CheckpointEntry,
+    EntityDeleted,
+    EntityPlaced,
+    Info,
+    Policies,
+    PolicySet,
+    RecordingEntry,
+    ScenarioDeleted,
+    ScenarioEntry,
+    ScenarioSaved,
+    Stepped,
+    WorldState,
+)
 
-STATIC_DIR = REPO / "static"
+STATIC_DIR = package_dir("hamron_app.static")  # the landing page, package data
 CHECKPOINT_REFRESH_S = 5.0
 
 
@@ -93,7 +110,7 @@ def _name(name: str) -> str:
 class TickThread(threading.Thread):
     """Runs ``sandbox.tick()`` at ``speed / dt`` Hz; also refreshes the checkpoint list."""
 
-    def __init__(self, sandbox: Sandbox, on_refresh=None):
+    def __init__(self, sandbox: Sandbox, on_refresh: Callable[[], None] | None = None):
         super().__init__(name="hamron-sandbox-tick", daemon=True)
         self.sb = sandbox
         self.on_refresh = on_refresh
@@ -108,9 +125,7 @@ class TickThread(threading.Thread):
                 try:
                     self.sb.tick()
                 except Exception as e:  # keep the loop alive; say what went wrong
-                    with self.sb.lock:
-                        self.sb.playing = False
-                    self.sb._message("error", f"simulation stopped: {type(e).__name__}: {e}")
+                    self.sb.stop_on_error(e)
                 next_t = max(next_t + self.sb.tick_interval(), now - 0.25)
             if self.on_refresh is not None and now - last_refresh > CHECKPOINT_REFRESH_S:
                 last_refresh = now
@@ -123,15 +138,6 @@ class TickThread(threading.Thread):
         self.join(timeout=5.0)
 
 
-def resolve_scenario(scenario: str | Path | Scenario, catalog: Catalog) -> Scenario:
-    if isinstance(scenario, Scenario):
-        return scenario
-    s = str(scenario)
-    if s.endswith(".json") or Path(s).is_file() or (catalog.scenario_dir / f"{s}.json").is_file():
-        return load_scenario(s, catalog.scenario_dir)
-    return load_scenario(s, SCENARIO_DIR)
-
-
 def create_app(
     scenario: str | Path | Scenario = DEFAULT_SCENARIO,
     *,
@@ -140,29 +146,19 @@ def create_app(
     host: str = "127.0.0.1",
     viser_port: int = 8080,
     viser_host: str | None = None,
-    scenario_dir: Path | None = None,
-    checkpoint_dir: Path | None = None,
-    runs_dir: Path | None = None,
-    shipped: frozenset[str] | None = None,
+    workspace: Workspace | Path | str | None = None,
     overlays: Overlays | None = None,
     tick: bool = True,
     autoplay: bool = False,
 ) -> FastAPI:
     """The sandbox app. ``scenario``: a name, a JSON file or a Scenario; ``policy``: the policy of
-    every robot (default: the best shipped one, see :meth:`Catalog.best_checkpoint`); folders
-    default to the repository's ``scenarios/``, ``checkpoints/`` and ``runs/``; ``shipped``
-    names need confirming to overwrite (default: hamron's own scenarios). The viser server
+    every robot (default: the best checkpoint, see :meth:`Catalog.best_checkpoint`);
+    ``workspace``: the folder of the user's scenarios, checkpoints, runs and recordings (default:
+    the current folder), beside the shipped, read-only ones. The viser server
     (``viser_host`` defaults to ``host``) starts in the lifespan, as does the tick thread
     (``tick=False`` leaves stepping to the API, for tests)."""
-    cat = Catalog()
-    if scenario_dir is not None:
-        cat.scenario_dir = Path(scenario_dir)
-    if checkpoint_dir is not None:
-        cat.checkpoint_dir = Path(checkpoint_dir)
-    if runs_dir is not None:
-        cat.runs_dir = Path(runs_dir)
-    cat.shipped = shipped_scenarios() if shipped is None else frozenset(shipped)
-    sb = Sandbox(resolve_scenario(scenario, cat), catalog=cat, policy=policy, seed=seed)
+    cat = Catalog(workspace)
+    sb = Sandbox(cat.load_scenario(scenario), catalog=cat, policy=policy, seed=seed)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -174,12 +170,11 @@ def create_app(
         server = viser.ViserServer(host=viser_host or host, port=viser_port, label="hamron sandbox", verbose=False)
         scene = SceneView(server, overlays)
         gui = SandboxGui(server, sb, scene)
-        with sb.lock:
-            sb.listeners += [scene.update, gui.refresh]
-            sb.message_listeners.append(lambda level, text: gui._report(level, text, None))
-            sb._publish()
-            if autoplay:
-                sb.playing = True
+        sb.add_listener(scene.update)
+        sb.add_listener(gui.refresh)
+        sb.on_message(gui.notify)
+        if autoplay:
+            sb.play()
         thread = TickThread(sb, on_refresh=gui.refresh_lists) if tick else None
         if thread:
             thread.start()
@@ -192,9 +187,7 @@ def create_app(
         finally:
             if thread:
                 thread.stop()
-            with sb.lock:
-                sb.listeners.clear()
-                sb.message_listeners.clear()
+            sb.clear_listeners()
             server.stop()
 
     app = FastAPI(
@@ -225,30 +218,33 @@ def create_app(
         return FileResponse(page)
 
     @app.get("/api/info", summary="Where the scene is, what is loaded")
-    def info() -> dict[str, Any]:
-        return {"viser_url": viser_url(), "viser_port": getattr(app.state, "viser_port", None), "scenario": sb.scenario.name, "docs": "/docs"}
+    def info() -> Info:
+        return Info(viser_url=viser_url(), viser_port=getattr(app.state, "viser_port", None), scenario=sb.scenario.name, docs="/docs")
 
     # ---------------------------------------------------------------- scenarios
-    @app.get("/api/scenarios", summary="Scenario files in the scenarios folder")
-    def scenarios() -> list[dict]:
-        return cat.scenarios()
+    @app.get("/api/scenarios", summary="Scenarios: the shipped ones (read-only), then the workspace's")
+    def scenarios() -> list[ScenarioEntry]:
+        return [ScenarioEntry.model_validate(e) for e in cat.scenarios()]
 
     @app.get("/api/scenarios/{name}", summary="One scenario file")
     def get_scenario(name: str) -> dict:
-        path = cat.scenario_path(_name(name))
-        if not path.is_file():
+        entry = cat.scenario_entry(_name(name))
+        if entry is None:
             raise HTTPException(404, f"unknown scenario {name!r}")
         try:
-            return load_scenario(name, cat.scenario_dir).model_dump(mode="json")
+            return cat.load_scenario(entry.path).model_dump(mode="json")
         except ScenarioError as e:
             raise HTTPException(500, str(e)) from None
 
-    @app.put("/api/scenarios/{name}", summary="Write a scenario file (atomic)", status_code=200)
+    @app.put(
+        "/api/scenarios/{name}", summary="Write a scenario file in the workspace (atomic; shipped names are refused)", status_code=200,
+        responses={201: {"model": ScenarioSaved, "description": "A new file"}},
+    )  # fmt: skip
     def put_scenario(
         name: str,
         scenario: Scenario,
-        overwrite: Annotated[bool, Query(description="Confirm overwriting a shipped scenario.")] = False,
-    ) -> JSONResponse:
+        response: Response,
+    ) -> ScenarioSaved:
         _name(name)
         if scenario.name != name:
             raise unprocessable(["body", "name"], f"the body's name {scenario.name!r} differs from the path's {name!r}")
@@ -257,40 +253,38 @@ def create_app(
             editor.check_generation(scenario)
         except EditError as e:
             raise unprocessable(["body"], str(e)) from None
-        path = cat.scenario_path(name)
-        existed = path.exists()
-        if existed and name in cat.shipped and not overwrite:
-            raise HTTPException(409, f"{name} is a shipped scenario: pass overwrite=true to replace it")
-        path = save_scenario(scenario, cat.scenario_dir, name)
-        return JSONResponse({"name": name, "path": str(path), "created": not existed}, status_code=200 if existed else 201)
+        try:
+            path, created = cat.save_scenario(scenario, name)
+        except ReadOnlyError as e:
+            raise HTTPException(409, str(e)) from None
+        response.status_code = 201 if created else 200
+        return ScenarioSaved(name=name, path=str(path), created=created)
 
-    @app.delete("/api/scenarios/{name}", summary="Delete a scenario file")
-    def delete_scenario(
-        name: str, force: Annotated[bool, Query(description="Confirm deleting a shipped scenario.")] = False
-    ) -> dict:
-        path = cat.scenario_path(_name(name))
-        if not path.is_file():
-            raise HTTPException(404, f"unknown scenario {name!r}")
-        if name in cat.shipped and not force:
-            raise HTTPException(409, f"{name} is a shipped scenario: pass force=true to delete it")
-        path.unlink()
-        return {"deleted": name}
+    @app.delete("/api/scenarios/{name}", summary="Delete a scenario file of the workspace (shipped ones are refused)")
+    def delete_scenario(name: str) -> ScenarioDeleted:
+        try:
+            cat.delete_scenario(_name(name))
+        except KeyError:
+            raise HTTPException(404, f"unknown scenario {name!r}") from None
+        except ReadOnlyError as e:
+            raise HTTPException(409, str(e)) from None
+        return ScenarioDeleted(deleted=name)
 
     @app.get("/api/scenario", summary="The live scenario (as the editor holds it)")
     def live_scenario() -> dict:
-        with sb.lock:
-            return sb.scenario.model_dump(mode="json")
+        return sb.scenario.model_dump(mode="json")  # scenarios are replaced, never changed: no lock needed
 
     @app.post("/api/scenario/load", summary="Load a scenario file into the sandbox")
-    def load_live(body: LoadIn) -> dict:
+    def load_live(body: LoadIn) -> WorldState:
         _name_in_body(body.name)
-        if not cat.scenario_path(body.name).is_file():
+        entry = cat.scenario_entry(body.name)
+        if entry is None:
             raise HTTPException(404, f"unknown scenario {body.name!r}")
         try:
-            sb.load(load_scenario(body.name, cat.scenario_dir))
+            sb.load(cat.load_scenario(entry.path))
         except (ScenarioError, EditError) as e:
             raise unprocessable(["body", "name"], str(e)) from None
-        return sb.state_json()
+        return sb.world_state()
 
     def _name_in_body(name: str) -> None:
         try:
@@ -300,50 +294,50 @@ def create_app(
 
     # ------------------------------------------------------------- checkpoints
     @app.get("/api/checkpoints", summary="Policy checkpoints (checkpoints/NAME/policy.pt)")
-    def checkpoints() -> list[dict]:
-        return cat.checkpoints()
+    def checkpoints() -> list[CheckpointEntry]:
+        return [CheckpointEntry.model_validate(e) for e in cat.checkpoints()]
 
     @app.get("/api/policies", summary="Policies a robot can run")
-    def policies() -> dict:
-        return {"policies": cat.policy_names(), "best": sb.best_policy()}
+    def policies() -> Policies:
+        return Policies(policies=cat.policy_names(), best=sb.best_policy())
 
     @app.get("/api/recordings", summary="Rerun recordings (.rrd) of training runs and checkpoints")
-    def recordings() -> list[dict]:
-        return cat.recordings()
+    def recordings() -> list[RecordingEntry]:
+        return [RecordingEntry.model_validate(e) for e in cat.recordings()]
 
     # -------------------------------------------------------------------- state
     @app.get("/api/state", summary="The live world")
-    def state() -> dict:
-        return sb.state_json()
+    def state() -> WorldState:
+        return sb.world_state()
 
     @app.post("/api/sim/play", summary="Start playback")
-    def play() -> dict:
+    def play() -> WorldState:
         try:
             sb.play()
         except EditError as e:  # the next episode could not be drawn
             raise unprocessable(["body"], str(e)) from None
-        return sb.state_json()
+        return sb.world_state()
 
     @app.post("/api/sim/pause", summary="Pause playback")
-    def pause() -> dict:
+    def pause() -> WorldState:
         sb.pause()
-        return sb.state_json()
+        return sb.world_state()
 
     @app.post("/api/sim/step", summary="Advance the simulation")
-    def step(body: Annotated[StepIn | None, Body()] = None) -> dict:
+    def step(body: Annotated[StepIn | None, Body()] = None) -> Stepped:
         n = sb.step((body or StepIn()).steps)
-        return sb.state_json() | {"stepped": n}
+        return Stepped(**dict(sb.world_state()), stepped=n)
 
     @app.post("/api/sim/reset", summary="Start the episode again")
-    def reset(body: Annotated[ResetIn | None, Body()] = None) -> dict:
+    def reset(body: Annotated[ResetIn | None, Body()] = None) -> WorldState:
         try:
             sb.reset((body or ResetIn()).seed)
         except EditError as e:
             raise unprocessable(["body", "seed"], str(e)) from None
-        return sb.state_json()
+        return sb.world_state()
 
     @app.post("/api/sim/settings", summary="Playback speed, looping, selected robot")
-    def settings(body: SettingsIn) -> dict:
+    def settings(body: SettingsIn) -> WorldState:
         if body.selected is not None:
             try:
                 sb.select(body.selected)
@@ -352,12 +346,11 @@ def create_app(
         if body.speed is not None:
             sb.set_speed(body.speed)
         if body.loop is not None:
-            with sb.lock:
-                sb.loop = body.loop
-        return sb.state_json()
+            sb.set_loop(body.loop)
+        return sb.world_state()
 
     @app.post("/api/policy", summary="Set the policy of one robot or of all")
-    def set_policy(body: PolicyIn) -> dict:
+    def set_policy(body: PolicyIn) -> PolicySet:
         robot = None if body.robot == "all" else body.robot
         try:
             name = sb.set_policy(robot, body.policy)
@@ -367,11 +360,11 @@ def create_app(
             raise unprocessable(["body", "robot"], str(e)) from None
         except (ValueError, CheckpointError) as e:
             raise unprocessable(["body", "policy"], str(e)) from None
-        return {"robot": body.robot, "policy": name, "policies": list(sb.policy_specs)}
+        return PolicySet(robot=body.robot, policy=name, policies=list(sb.policy_specs))
 
     # ----------------------------------------------------------------- editing
     @app.post("/api/entities", summary="Place an entity (as the editor does)", status_code=201)
-    def add_entity(body: Annotated[EntityIn, Body()]) -> dict:
+    def add_entity(body: Annotated[EntityIn, Body()]) -> EntityPlaced:
         try:
             if body.kind == "obstacle":
                 sc = sb.edit(lambda s: editor.add_obstacle(s, body.x, body.y, body.radius))
@@ -385,10 +378,10 @@ def create_app(
                 index = len((sc.humans if body.kind == "human" else sc.robots).fixed) - 1
         except EditError as e:
             raise unprocessable(["body"], str(e)) from None
-        return {"kind": body.kind, "index": index, "scenario": sc.model_dump(mode="json")}
+        return EntityPlaced(kind=body.kind, index=index, scenario=sc.model_dump(mode="json"))
 
     @app.delete("/api/entities/{kind}/{index}", summary="Delete an entity of the live scenario")
-    def delete_entity(kind: Literal["obstacle", "wall", "human", "robot"], index: int) -> dict:
+    def delete_entity(kind: Literal["obstacle", "wall", "human", "robot"], index: int) -> EntityDeleted:
         try:
             editor.entity_point(sb.editable_scenario(), (kind, index))
         except EditError as e:
@@ -397,15 +390,15 @@ def create_app(
             sc = sb.edit(lambda s: editor.delete(s, (kind, index)))
         except EditError as e:
             raise HTTPException(409, str(e)) from None
-        return {"deleted": [kind, index], "scenario": sc.model_dump(mode="json")}
+        return EntityDeleted(deleted=(kind, index), scenario=sc.model_dump(mode="json"))
 
     @app.post("/api/scenario/randomise", summary="A new random draw from the generation parameters")
-    def randomise(body: Annotated[ResetIn | None, Body()] = None) -> dict:
+    def randomise(body: Annotated[ResetIn | None, Body()] = None) -> WorldState:
         try:
             sb.randomise((body or ResetIn()).seed)
         except EditError as e:
             raise unprocessable(["body"], str(e)) from None
-        return sb.state_json()
+        return sb.world_state()
 
     return app
 

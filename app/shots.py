@@ -20,7 +20,7 @@ def screenshot(
     out: Path,
     scenario: str = "paper_default",
     policy: str | None = None,
-    checkpoint_dir: Path | None = None,
+    workspace: Path | None = None,
     steps: int = 14,
     seed: int = 0,
     width: int = 1400,
@@ -38,7 +38,7 @@ def screenshot(
 
     from .server import create_app
 
-    app = create_app(scenario, policy=policy, seed=seed, viser_port=free_port(), checkpoint_dir=checkpoint_dir, tick=False)
+    app = create_app(scenario, policy=policy, seed=seed, viser_port=free_port(), workspace=workspace, tick=False)
     with TestClient(app) as api, tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
         ctx = pw.chromium.launch_persistent_context(
             profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
@@ -53,8 +53,7 @@ def screenshot(
             if running:  # show the view of a robot still in the world
                 api.post("/api/sim/settings", json={"selected": running[0]})
             if all_robots:
-                app.state.scene.overlays.all_robots = True
-                app.state.scene.redraw()
+                app.state.scene.set_overlays(all_robots=True)
             if tab != "Run":
                 page.get_by_role("tab", name=tab).click()
             time.sleep(settle_s)

@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from hamron.sim.lidar import _scan_serial, lidar_scan  # noqa: E402
+from hamron.sim.lidar import SCAN_TWINS, LidarParams, LidarRobots, LidarWorld, lidar_scan  # noqa: E402
 from hamron.sim.observation import lidar_angles  # noqa: E402
 
 HALF = 6.0  # arena half-width (m)
@@ -43,6 +43,19 @@ def make_scene(E: int, rng: np.random.Generator):
     border = np.array([[-h, -h, h, -h], [h, -h, h, h], [h, h, -h, h], [-h, h, -h, -h]])
     segments = np.ascontiguousarray(np.broadcast_to(border, (E, 4, 4)))  # [E, W, 4]
     return origin, yaw, circles, valid, self_circle, segments
+
+
+def kernel_args(scene, ray_angles, max_range, out):
+    """lidar_scan's arguments for a make_scene scene."""
+    origin, yaw, circles, valid, self_circle, segments = scene
+    return (LidarRobots(origin=origin, yaw=yaw, self_circle=self_circle),
+            LidarWorld(circles=circles, circle_valid=valid, segments=segments),
+            LidarParams(ray_angles=ray_angles, max_range=float(max_range)), out)
+
+
+def serial_scan(robots, world, params, out):
+    """The serial twin, whatever the batch size."""
+    SCAN_TWINS.serial(tuple(robots), tuple(world), tuple(params), out)
 
 
 def numpy_scan(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles, max_range,
@@ -105,35 +118,37 @@ def main() -> None:
 
     t0 = time.perf_counter()
     scene = make_scene(1, rng)
-    lidar_scan(*scene, angles, args.range, np.empty((1, N_ROB, args.rays)))
+    lidar_scan(*kernel_args(scene, angles, args.range, np.empty((1, N_ROB, args.rays))))
     scene16 = make_scene(16, rng)
-    lidar_scan(*scene16, angles, args.range, np.empty((16, N_ROB, args.rays)))
+    lidar_scan(*kernel_args(scene16, angles, args.range, np.empty((16, N_ROB, args.rays))))
     print(f"compile (or cache load): {time.perf_counter() - t0:.2f} s")
 
     # check the two implementations agree on the timed scene
     s256 = make_scene(256, rng)
     a = np.empty((256, N_ROB, args.rays))
     b = np.empty_like(a)
-    lidar_scan(*s256, angles, args.range, a)
+    lidar_scan(*kernel_args(s256, angles, args.range, a))
     numpy_scan(*s256, angles, args.range, b)
     print(f"max |kernel - numpy| on 256 envs: {np.abs(a - b).max():.2e}")
 
     # one scan: one robot casting, the other two robots stay in the scene as circles
     origin, yaw, circles, valid, self_circle, segments = scene
-    one = (origin[:, :1].copy(), yaw[:, :1].copy(), circles, valid, self_circle[:1].copy(),
-           segments, angles, args.range)
+    one = (origin[:, :1].copy(), yaw[:, :1].copy(), circles, valid, self_circle[:1].copy(), segments)
     print("\none scan (E=1, 1 robot):")
-    for name, fn in (("numba", lidar_scan), ("numpy", numpy_scan)):
-        r = rate(fn, one + (np.empty((1, 1, args.rays)),), args.seconds)
-        print(f"  {name}: {1e6 / r:8.1f} us")
+    r = rate(lidar_scan, kernel_args(one, angles, args.range, np.empty((1, 1, args.rays))), args.seconds)
+    print(f"  numba: {1e6 / r:8.1f} us")
+    r = rate(numpy_scan, one + (angles, args.range, np.empty((1, 1, args.rays))), args.seconds)
+    print(f"  numpy: {1e6 / r:8.1f} us")
 
     print("\n   E  impl            calls/s   robot-scans/s   vs numpy")
     for E in (1, 16, 256):
-        sc = make_scene(E, rng) + (angles, args.range, np.empty((E, N_ROB, args.rays)))
-        r_np = rate(numpy_scan, sc, args.seconds)
-        rows = [("numba", rate(lidar_scan, sc, args.seconds))]
-        if E > 1:  # lidar_scan runs the parallel kernel; the serial twin for comparison
-            rows.append(("numba serial", rate(_scan_serial, sc, args.seconds)))
+        scene_e = make_scene(E, rng)
+        out = np.empty((E, N_ROB, args.rays))
+        r_np = rate(numpy_scan, scene_e + (angles, args.range, out), args.seconds)
+        kernel = kernel_args(scene_e, angles, args.range, out)
+        rows = [("numba", rate(lidar_scan, kernel, args.seconds))]
+        if E > 1:  # lidar_scan runs the parallel twin from PARALLEL_MIN_ENVS up; the serial one too
+            rows.append(("numba serial", rate(serial_scan, kernel, args.seconds)))
         for name, r in rows:
             print(f"{E:4d}  {name:12s} {r:10.0f}  {r * E * N_ROB:14.0f}  {r / r_np:7.1f}x")
         print(f"{E:4d}  {'numpy':12s} {r_np:10.0f}  {r_np * E * N_ROB:14.0f}")

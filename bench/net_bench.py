@@ -1,6 +1,6 @@
 """Timing of the HAMRON network on the CPU: rollout inference and one PPO minibatch pass.
 
-Key numbers for the training loop (DESIGN.md, "Performance, briefly"):
+Key numbers for the training loop (their readings: ``docs/training.md``, "Speed"):
 
 - ``forward``: one inference step for B agents (no grad, deterministic mask), as in a rollout;
 - ``seq+backward``: ``forward_sequence`` over T-step chunks (T*B samples) plus a backward pass

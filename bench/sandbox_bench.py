@@ -20,7 +20,6 @@ import argparse
 import os
 import statistics
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -28,9 +27,12 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from hamron_app.catalog import Catalog  # noqa: E402
+from hamron_app.sandbox import sandbox_scenario  # noqa: E402
 from hamron_app.shots import CHROMIUM  # noqa: E402
 from hamron_app.shots import CHROMIUM_ARGS as ARGS  # noqa: E402
 
+from hamron.ports import free_port  # noqa: E402
 from hamron.sim.scenario import Scenario  # noqa: E402
 
 
@@ -57,6 +59,21 @@ class Timed:
         self.times.append(time.perf_counter() - t)
 
 
+def untrained_catalog(sc: Scenario) -> Catalog:
+    """A catalog over a temporary workspace whose one checkpoint is an untrained HAMRON network of
+    the default size (the compute of a trained one)."""
+    from hamron.policy.checkpoint import save_checkpoint
+    from hamron.policy.hamron_net import HamronNet, HamronNetConfig
+
+    cfg = HamronNetConfig.from_sim(sandbox_scenario(sc).sim)
+    folder = Path(tempfile.mkdtemp())
+    save_checkpoint(folder / "checkpoints" / "hamron_untrained" / "policy.pt", {
+        "net_config": cfg.model_dump(mode="json"), "scenario": sc.model_dump(mode="json"),
+        "train_config": {}, "model": HamronNet(cfg).state_dict(),
+    })  # fmt: skip
+    return Catalog(folder)
+
+
 def load() -> str:
     one, five, _ = os.getloadavg()
     return f"load average {one:.2f} (1 min), {five:.2f} (5 min) on {os.cpu_count()} CPUs"
@@ -71,22 +88,24 @@ def main() -> int:
     torch.set_num_threads(1)
 
     import viser
-    from hamron_app.catalog import Catalog
     from hamron_app.gui import SandboxGui
     from hamron_app.sandbox import Sandbox
     from hamron_app.scene import Overlays, SceneView
 
     print(f"sandbox bench: 10 robots, 30 humans, 15 obstacles, every overlay for every robot; client: {args.client}")
     print(f"before: {load()}")
-    cat = Catalog()
+    cat = Catalog(tempfile.mkdtemp())  # an empty workspace: the shipped checkpoints only
+    best = cat.best_checkpoint()
+    if best is None:  # no checkpoint yet: an untrained network of the default size (same compute)
+        cat, best = untrained_catalog(bench_scenario()), "hamron_untrained"
     sb = Sandbox(bench_scenario(), catalog=cat, policy="orca", seed=0)
-    server = viser.ViserServer(host="127.0.0.1", port=18870, verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     ov = Overlays(lidar=True, fov1=True, fov2=True, predictions=True, attention=True, trails=True, goals=True, labels=True, all_robots=True)
     scene = SceneView(server, ov)
     gui = SandboxGui(server, sb, scene)
     draw, panel = Timed(scene.update), Timed(gui.refresh)
-    sb.listeners += [draw, panel]
-    sb.reset()
+    sb.add_listener(draw)
+    sb.add_listener(panel)
 
     pw = ctx = page = None
     if args.client == "browser":
@@ -105,26 +124,13 @@ def main() -> int:
         time.sleep(2.0)
         print(f"browser connected ({len(server.get_clients())} client)")
 
-    best = cat.best_checkpoint()
-    if best is None:  # no checkpoint yet: an untrained network of the default size (same compute)
-        from hamron.policy.checkpoint import save_checkpoint
-        from hamron.policy.hamron_net import HamronNet, HamronNetConfig
-
-        cfg = HamronNetConfig.from_sim(sb.sim.cfg)
-        cat.checkpoint_dir = Path(tempfile.mkdtemp())
-        save_checkpoint(cat.checkpoint_dir / "hamron_untrained" / "policy.pt", {
-            "net_config": cfg.model_dump(mode="json"), "scenario": sb.scenario.model_dump(mode="json"),
-            "train_config": {}, "model": HamronNet(cfg).state_dict(),
-        })  # fmt: skip
-        best = "hamron_untrained"
     rows, paced = [], []
     for label, spec in (("orca", "orca"), (f"hamron ({best})", best)):
         sb.set_policy(None, spec)
         if page is not None:  # count the browser's rendered frames over the timed run
             page.evaluate("() => { window.__frames = 0; const f = () => { window.__frames++; requestAnimationFrame(f); }; requestAnimationFrame(f); }")
-        with sb.lock:
-            sb.loop = True
-            sb.playing = True
+        sb.set_loop(True)
+        sb.play()
         for _ in range(10):  # warm-up
             sb.tick()
         draw.times.clear()
@@ -152,8 +158,7 @@ def main() -> int:
                 time.sleep(max(0.0, t_start + n * period - time.perf_counter()))
             wall = time.perf_counter() - t_start
             paced.append((label, n / wall, page.evaluate("() => window.__frames") / wall))
-    with sb.lock:
-        sb.playing = False
+    sb.pause()
 
     print(f"\n{'policy':<34} {'ticks/s':>8} {'tick ms':>8} {'sim+pol':>8} {'scene':>7} {'gui':>6} {'p95 ms':>7} {'browser fps':>11}")
     for r in rows:
@@ -169,7 +174,7 @@ def main() -> int:
 
     tools: EditorTools = gui.tools
     tools.set_tool("obstacle")
-    tools.radius = 0.15
+    tools.set_radius(0.15)
     lat = []
     rng = np.random.default_rng(0)
 
@@ -199,9 +204,7 @@ def main() -> int:
         import viser.transforms as tf
 
         # The browser's side with the default overlays (selected robot only, no FoV2 circle).
-        with sb.lock:
-            ov.all_robots, ov.fov2 = False, False
-            scene.redraw()
+        scene.set_overlays(all_robots=False, fov2=False)
         time.sleep(5.0)  # let the browser work through what the unthrottled run sent it
         page.evaluate("() => { window.__frames = 0; }")
         t0 = time.perf_counter()
@@ -222,22 +225,20 @@ def main() -> int:
             f = (cam.image_height / 2) / np.tan(cam.fov / 2)
             u = box["x"] + (cam.image_width / 2 + f * pc[0] / pc[2]) * box["width"] / cam.image_width
             v = box["y"] + (cam.image_height / 2 + f * pc[1] / pc[2]) * box["height"] / cam.image_height
-            with sb.lock:
+            with scene.lock:
                 n0 = len(scene.h["obstacles"].batched_positions)
             # Clicks 2 s apart: under software WebGL the page is busy for ~0.5 s after a pointer
             # move (hover picking), so back-to-back clicks queue behind it.
             time.sleep(2.0)
-            done = threading.Event()
             t = time.perf_counter()
             page.mouse.click(u, v)
             while time.perf_counter() - t < 5.0:
-                with sb.lock:
+                with scene.lock:
                     grown = len(scene.h["obstacles"].batched_positions) > n0
                 if grown:
                     blat.append(time.perf_counter() - t)
                     break
                 time.sleep(0.001)
-            done.set()
         if blat:
             print(f"click in the browser (paused, default overlays, clicks 2 s apart) -> scene holds the new obstacle: median {1e3 * statistics.median(blat):.1f} ms, "
                   f"max {1e3 * max(blat):.1f} ms over {len(blat)} clicks")  # fmt: skip

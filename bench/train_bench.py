@@ -41,16 +41,15 @@ class Timed:
 
     def __init__(self, cfg: TrainConfig, run_dir: str):
         self.tr = Trainer(cfg, run_dir)
-        self.tr.collect()
-        self.tr.learn()  # warm-up: compilation, allocator
+        self.tr.learn(self.tr.collect())  # warm-up: compilation, allocator
         self.t_col = self.t_up = 0.0
         self.steps = 0
 
     def one_update(self) -> None:
         t0 = time.perf_counter()
-        self.tr.collect()
+        rollout = self.tr.collect()
         t1 = time.perf_counter()
-        self.tr.learn()
+        self.tr.learn(rollout)
         t2 = time.perf_counter()
         self.t_col += t1 - t0
         self.t_up += t2 - t1

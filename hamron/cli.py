@@ -11,10 +11,16 @@ from pathlib import Path
 from hamron.train.cli import add_export_parser, add_train_parser
 
 
+def _workspace(args):
+    from hamron.workspace import Workspace
+
+    return Workspace.at(args.workspace)
+
+
 def _scenario(args):
     from hamron.sim.scenario import load_scenario
 
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario, _workspace(args).scenarios)
     if getattr(args, "robots", None) is not None:
         sc = sc.with_robots(args.robots)
     return sc
@@ -26,7 +32,7 @@ def cmd_simulate(args) -> int:
     from hamron.sim.metrics import format_table, metrics_to_json
 
     sc = _scenario(args)
-    policy = load_policy(args.policy, sc.sim, deterministic=not args.stochastic)
+    policy = load_policy(args.policy, sc.sim, deterministic=not args.stochastic, checkpoints=_workspace(args).checkpoints)
     t0 = time.perf_counter()
     log = evaluate(policy, sc, episodes=args.episodes, seed=args.seed)
     wall = time.perf_counter() - t0
@@ -55,7 +61,7 @@ def cmd_scenario_validate(args) -> int:
     from hamron.sim.scenario import load_scenario
     from hamron.sim.simulator import Simulator
 
-    sc = load_scenario(args.file)
+    sc = load_scenario(args.file, _workspace(args).scenarios)
     Simulator(sc, 1).reset(np.random.default_rng(0))  # generation must succeed too
     print(f"{args.file}: valid ({sc.num_robots} robots, {sc.num_humans} humans, {sc.num_obstacles} obstacles, {len(sc.walls)} extra walls)")
     return 0
@@ -65,11 +71,21 @@ def cmd_scenario_show(args) -> int:
     from hamron.sim.render import render_scenario
     from hamron.sim.scenario import load_scenario
 
-    sc = load_scenario(args.file)
+    sc = load_scenario(args.file, _workspace(args).scenarios)
     out = Path(args.out or f"{sc.name}.png")
-    render_scenario(sc, out, seed=args.seed)
+    try:
+        render_scenario(sc, out, seed=args.seed)
+    except ModuleNotFoundError as e:
+        raise ValueError(f"hamron scenario show needs {e.name}: pip install 'hamron[plot]'") from None
     print(f"wrote {out}")
     return 0
+
+
+def add_workspace_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--workspace", default=None, metavar="DIR",
+        help="folder of your own scenarios/ and checkpoints/ (default: the current folder); shipped ones are always found",
+    )  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,23 +93,25 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="run a policy on a scenario and print the metrics table")
-    s.add_argument("--scenario", default="paper_default", help="scenario name (scenarios/NAME.json) or JSON file")
+    s.add_argument("--scenario", default="paper_default", help="scenario name (shipped, or WORKSPACE/scenarios/NAME.json) or JSON file")
     s.add_argument("--robots", type=int, default=None, help="number of robots (default: the scenario's)")
-    s.add_argument("--policy", default="orca", help="straight | social_force | orca | path of a checkpoint")
+    s.add_argument("--policy", default="orca", help="straight | social_force | orca | a checkpoint name (shipped, or WORKSPACE/checkpoints/NAME) | path of a checkpoint")
     s.add_argument("--episodes", type=int, default=20)
     s.add_argument("--seed", type=int, default=0, help="evaluation seed")
     s.add_argument("--stochastic", action="store_true", help="sample a learned policy's actions (default: deterministic)")
-    s.add_argument("--deterministic", action="store_true", help="(the default for learned policies)")
     s.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    add_workspace_argument(s)
     s.set_defaults(func=cmd_simulate)
 
     sc = sub.add_parser("scenario", help="validate or draw a scenario file")
     scs = sc.add_subparsers(dest="scenario_command", required=True)
     v = scs.add_parser("validate", help="check a scenario file (schema and generation)")
-    v.add_argument("file")
+    v.add_argument("file", help="scenario file or name")
+    add_workspace_argument(v)
     v.set_defaults(func=cmd_scenario_validate)
     sh = scs.add_parser("show", help="draw a top-down PNG of one reset")
-    sh.add_argument("file")
+    sh.add_argument("file", help="scenario file or name")
+    add_workspace_argument(sh)
     sh.add_argument("--out", default=None, help="PNG path (default: NAME.png)")
     sh.add_argument("--seed", type=int, default=0)
     sh.set_defaults(func=cmd_scenario_show)

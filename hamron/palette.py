@@ -11,6 +11,10 @@ HUMAN = (35, 95, 200)
 OBSTACLE = (100, 100, 105)
 WALL = (70, 70, 70)
 GROUND = (238, 236, 230)
+GRID = (205, 205, 200)
+HEADING = (40, 40, 40)  # a robot's heading mark
+ROBOT_TRAIL = (250, 190, 130)
+HUMAN_TRAIL = (150, 175, 205)
 ARRIVED = (89, 161, 79)
 COLLIDED = (225, 87, 89)
 TIMED_OUT = (160, 160, 160)
@@ -21,6 +25,7 @@ FOV2 = (90, 110, 200)
 EDGE_LOW = (235, 165, 0)  # weak attention: amber
 EDGE_HIGH = (150, 0, 40)  # strong attention: dark crimson
 EDGE_DROPPED = (150, 150, 150)
+REWARD_TERMS = ("#d62728", "#2ca02c", "#1f77b4", "#9467bd")  # plots of hamron.sim.simulator.REWARD_TERMS, in order
 
 
 def edge_color(weight: np.ndarray) -> np.ndarray:

@@ -1,12 +1,27 @@
 import json
+import shutil
+from pathlib import Path
+
+import pytest
 
 from hamron.cli import main
+from hamron.evaluate import evaluate
+from hamron.policy.registry import load_policy
+from hamron.sim.metrics import metrics_to_json
+from hamron.sim.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
 
 
-def test_simulate_json(capsys):
-    assert main(["simulate", "--scenario", "open_crossing", "--robots", "2", "--policy", "straight", "--episodes", "3", "--json"]) == 0
+def test_simulate_json_reports_the_evaluation_of_its_arguments(capsys):
+    assert main(["simulate", "--scenario", "open_crossing", "--robots", "2", "--policy", "straight", "--episodes", "3", "--seed", "4", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["robot_episodes"] == 6 and 0 <= out["metrics"]["success"]["mean"] <= 1
+    sc = load_scenario("open_crossing").with_robots(2)
+    log = evaluate(load_policy("straight", sc.sim), sc, episodes=3, seed=4)
+    assert out["robot_episodes"] == len(log) == 6
+    assert out["metrics"] == json.loads(json.dumps(metrics_to_json(log.summary())))
+    m = out["metrics"]
+    assert m["success"]["mean"] + m["collision"]["mean"] + m["timeout"]["mean"] == pytest.approx(1.0)
 
 
 def test_simulate_table(capsys):
@@ -28,6 +43,28 @@ def test_bad_scenario_is_a_clear_error(tmp_path, capsys):
     assert "humanz" in capsys.readouterr().err
 
 
-def test_unknown_policy(capsys):
+def test_unknown_policy_lists_the_known_ones(capsys):
     assert main(["simulate", "--policy", "nope", "--episodes", "1"]) == 2
-    assert "nope" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "nope" in err and "orca" in err and "hamron_paper_default_3r" in err
+
+
+def test_workspace_scenarios_and_checkpoints_are_found_by_name(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default workspace is the current folder
+    (tmp_path / "scenarios").mkdir()
+    shutil.copy(REPO / "scenarios/open_crossing.json", tmp_path / "scenarios/mine.json")
+    assert main(["scenario", "validate", "mine"]) == 0
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    monkeypatch.chdir(other)
+    assert main(["scenario", "validate", "mine"]) == 2  # not in this workspace
+    assert "unknown scenario 'mine'" in capsys.readouterr().err
+    assert main(["scenario", "validate", "mine", "--workspace", str(tmp_path)]) == 0
+    assert "mine: valid" in capsys.readouterr().out
+    # A checkpoint in the workspace's checkpoints/ runs by name, like a shipped one.
+    shutil.copytree(REPO / "checkpoints/hamron_paper_default_3r", tmp_path / "checkpoints/copy")
+    args = ["simulate", "--scenario", "open_crossing", "--episodes", "1", "--json"]
+    assert main([*args, "--policy", "copy", "--workspace", str(tmp_path)]) == 0
+    mine = json.loads(capsys.readouterr().out)
+    assert main([*args, "--policy", "hamron_paper_default_3r"]) == 0
+    assert mine["metrics"] == json.loads(capsys.readouterr().out)["metrics"]  # the same weights

@@ -23,9 +23,9 @@ import torch
 from hamron.files import atomic_write
 from hamron.policy.hamron_net import HamronNet, HamronNetConfig, HamronPolicy
 from hamron.sim.config import SimConfig
+from hamron.workspace import POLICY_FILE  # a policy export inside a checkpoint folder
 
 FORMAT_VERSION = 1
-POLICY_FILE = "policy.pt"  # a policy export inside a checkpoint folder
 TRAINING_FILE = "checkpoint.pt"  # the full training state inside a run folder
 
 

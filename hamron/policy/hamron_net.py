@@ -14,8 +14,9 @@ flat agent axis ``B`` (environments x robots)::
 Choices the paper leaves open, and ours:
 
 - **Attention.** Both GAT layers are scaled dot-product attention (a "transformer" flavour of
-  GAT; ``gat_heads`` heads, 1 by default) over the padded node set, masked by hand; DESIGN.md
-  measured dense masked attention 4x faster than a sparse graph library. Layer 1 runs over all pairs (i <- j) so that every node
+  GAT; ``gat_heads`` heads, 1 by default) over the padded node set, masked by hand: dense
+  masked attention beat a sparse graph library (torch-geometric's GATConv) on CPU
+  (``docs/performance.md``). Layer 1 runs over all pairs (i <- j) so that every node
   sees its neighbours; layer 2 is only evaluated for the ego query, since the policy reads only
   the ego node of the crowd graph (the other rows of G_c would be computed and thrown away).
 - **Interaction filter.** One (keep, drop) logit pair per edge ego <- j from an MLP over the

@@ -1,4 +1,5 @@
-"""Find a policy by name (a non-learned baseline) or by checkpoint path (a learned policy)."""
+"""Find a policy: a non-learned baseline by name, a checkpoint by name (shipped, or in a
+workspace's ``checkpoints/``) or by path."""
 
 from __future__ import annotations
 
@@ -6,17 +7,26 @@ from pathlib import Path
 
 from hamron.policy.base import Policy
 from hamron.sim.config import SimConfig
+from hamron.workspace import Workspace, checkpoint_entries
 
 
-def load_policy(spec: str, sim: SimConfig, device: str = "cpu", deterministic: bool = True) -> Policy:
-    """``spec``: 'straight', 'social_force', 'orca', or the path of a checkpoint file/folder."""
+def load_policy(
+    spec: str, sim: SimConfig, device: str = "cpu", deterministic: bool = True, checkpoints: Path | None = None
+) -> Policy:
+    """``spec``: 'straight', 'social_force', 'orca', a checkpoint name (``hamron_paper_default_3r``:
+    the shipped checkpoints, then those in ``checkpoints``, default the current workspace's
+    ``checkpoints/``) or the path of a checkpoint file or folder."""
     from hamron.policy.baselines import BASELINE_NAMES, make_baseline
 
     if spec in BASELINE_NAMES:
         return make_baseline(spec, sim)
     path = Path(spec)
-    if path.exists():
-        from hamron.policy.checkpoint import load_checkpoint_policy
+    if not path.exists():
+        entries = checkpoint_entries(Workspace.at().checkpoints if checkpoints is None else checkpoints)
+        if spec not in entries:
+            known = ", ".join([*BASELINE_NAMES, *entries])
+            raise ValueError(f"policy {spec!r}: not a policy name ({known}) and no such checkpoint path")
+        path = entries[spec].path
+    from hamron.policy.checkpoint import load_checkpoint_policy
 
-        return load_checkpoint_policy(path, sim, device=device, deterministic=deterministic)
-    raise ValueError(f"policy {spec!r}: not one of {', '.join(BASELINE_NAMES)} and no such checkpoint path")
+    return load_checkpoint_policy(path, sim, device=device, deterministic=deterministic)

@@ -22,29 +22,46 @@ lies inside the segment) or through an end disk (circle vs point, the quadratic 
 ``R = r``); entering the rectangle through its short end is entering an end disk first. The TOI
 is the earliest of these candidates. A zero-length segment is just a point.
 
-The kernel is compiled with numba (``fastmath=False``), ``prange`` over environments; a serial
-twin runs single environments (no thread-pool launch cost), both cached on disk under distinct
-names.
+The kernel is compiled with numba (``fastmath=False``) and takes the movers and the circular
+bodies as named bundles (``Movers``, ``Bodies``; ``hamron.sim.bundle``); it runs as
+serial/parallel twins (``hamron.sim.parallel``: the threshold and the cache policy).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["swept_toi", "circle_toi", "segment_toi", "first_contact_points"]
+from hamron.sim.bundle import bundle
+from hamron.sim.parallel import Twins
+
+__all__ = ["Bodies", "Movers", "circle_toi", "segment_toi", "swept_toi"]
 
 _INF = math.inf
 
 
-@njit(cache=True, nogil=True, inline="always")
-def norm(x, y):
-    """|(x, y)|. Kernels use this, not math.hypot: hypot guards against overflow we never
-    meet and made the detection kernel 4x slower."""
-    return math.sqrt(x * x + y * y)
-PARALLEL_MIN_ENVS = 8  # batches with fewer environments run the serial twin
+@bundle
+class Movers(NamedTuple):
+    """The bodies whose time of impact is wanted (float64 unless noted, C-contiguous)."""
+
+    p0: np.ndarray  # [E, A, 2] centres at s = 0 (m)
+    disp: np.ndarray  # [E, A, 2] displacement over the step (m)
+    radius: np.ndarray  # [E, A] (m)
+    valid: np.ndarray  # [E, A] bool: movers to check (others get inf / -1)
+    self_circle: np.ndarray  # [A] int64 index in Bodies of mover a's own body (skipped), -1: none
+
+
+@bundle
+class Bodies(NamedTuple):
+    """The circular bodies the movers can touch, all moving linearly over the step."""
+
+    p0: np.ndarray  # [E, C, 2] centres at s = 0 (m)
+    disp: np.ndarray  # [E, C, 2] displacement over the step (0 if static) (m)
+    radius: np.ndarray  # [E, C] (m)
+    valid: np.ndarray  # [E, C] bool, False entries are ignored
 
 
 @njit(cache=True, nogil=True)
@@ -109,28 +126,30 @@ def segment_toi(px, py, dx, dy, rad, x1, y1, x2, y2):
 
 
 @njit(cache=True, nogil=True)
-def _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle,
-             segments, toi_out, hit_out):
-    """All movers of environment e."""
-    A = p0.shape[1]
-    C = circ_p0.shape[1]
+def _toi_env(e, movers, bodies, segments, toi_out, hit_out):
+    """All movers of environment e; ``movers`` and ``bodies`` are plain tuples of the bundles
+    (``hamron.sim.bundle``)."""
+    movers = Movers(*movers)
+    bodies = Bodies(*bodies)
+    A = movers.p0.shape[1]
+    C = bodies.p0.shape[1]
     W = segments.shape[1]
     for a in range(A):
         best = _INF
         hit = -1
-        if valid[e, a]:
-            px = p0[e, a, 0]
-            py = p0[e, a, 1]
-            dx = disp[e, a, 0]
-            dy = disp[e, a, 1]
-            ra = radius[e, a]
-            me = self_circle[a]
+        if movers.valid[e, a]:
+            px = movers.p0[e, a, 0]
+            py = movers.p0[e, a, 1]
+            dx = movers.disp[e, a, 0]
+            dy = movers.disp[e, a, 1]
+            ra = movers.radius[e, a]
+            me = movers.self_circle[a]
             for c in range(C):
-                if c == me or not circ_valid[e, c]:
+                if c == me or not bodies.valid[e, c]:
                     continue
-                s = circle_toi(px - circ_p0[e, c, 0], py - circ_p0[e, c, 1],
-                               dx - circ_disp[e, c, 0], dy - circ_disp[e, c, 1],
-                               ra + circ_r[e, c])
+                s = circle_toi(px - bodies.p0[e, c, 0], py - bodies.p0[e, c, 1],
+                               dx - bodies.disp[e, c, 0], dy - bodies.disp[e, c, 1],
+                               ra + bodies.radius[e, c])
                 if s < best:
                     best = s
                     hit = c
@@ -149,36 +168,29 @@ def _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid,
         hit_out[e, a] = hit
 
 
-@njit(cache=True, parallel=True)
-def _toi_parallel(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle,
-                  segments, toi_out, hit_out):
-    for e in prange(p0.shape[0]):
-        _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid,
-                 self_circle, segments, toi_out, hit_out)
-
-
 @njit(cache=True)
-def _toi_serial(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle,
-                segments, toi_out, hit_out):
-    for e in range(p0.shape[0]):
-        _toi_env(e, p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid,
-                 self_circle, segments, toi_out, hit_out)
+def _toi_serial(movers, bodies, segments, toi_out, hit_out):
+    for e in range(toi_out.shape[0]):
+        _toi_env(e, movers, bodies, segments, toi_out, hit_out)
 
 
-def swept_toi(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle,
-              segments, toi_out, hit_out) -> None:
+@njit(cache=True, parallel=True)
+def _toi_parallel(movers, bodies, segments, toi_out, hit_out):
+    for e in prange(toi_out.shape[0]):
+        _toi_env(e, movers, bodies, segments, toi_out, hit_out)
+
+
+TOI_TWINS = Twins(_toi_serial, _toi_parallel)
+
+
+def swept_toi(movers: Movers, bodies: Bodies, segments: np.ndarray, toi_out: np.ndarray,
+              hit_out: np.ndarray) -> None:
     """Time of first contact over one step for every mover; writes ``toi_out``, ``hit_out``.
 
     Args:
-        p0: ``[E, A, 2]`` float64, mover centres at s = 0 (m).
-        disp: ``[E, A, 2]`` float64, mover displacement over the step (m).
-        radius: ``[E, A]`` float64, mover radii (m).
-        valid: ``[E, A]`` bool, movers to check (others get ``inf`` / -1).
-        circ_p0: ``[E, C, 2]`` float64, centres of the circular bodies at s = 0 (m).
-        circ_disp: ``[E, C, 2]`` float64, their displacement over the step (0 if static).
-        circ_r: ``[E, C]`` float64, their radii (m).
-        circ_valid: ``[E, C]`` bool, False entries are ignored.
-        self_circle: ``[A]`` int64, index in C of mover a's own body (skipped), -1 for none.
+        movers: the moving bodies (``Movers``), A per environment.
+        bodies: the circular bodies (``Bodies``), C per environment; a mover's own body among
+            them is skipped through ``movers.self_circle``.
         segments: ``[E, W, 4]`` float64, static walls (x1, y1, x2, y2) (m).
         toi_out: ``[E, A]`` float64, earliest s in [0, 1] of contact; 0 if touching at s = 0;
             ``inf`` if no contact during the step.
@@ -187,12 +199,4 @@ def swept_toi(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, s
 
     All arrays must be C-contiguous with these dtypes.
     """
-    fn = _toi_serial if p0.shape[0] < PARALLEL_MIN_ENVS else _toi_parallel
-    fn(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, self_circle, segments,
-       toi_out, hit_out)
-
-
-def first_contact_points(p0, disp, toi):
-    """Mover centres at their time of impact, ``p0 + min(toi, 1) * disp`` (``[..., 2]``)."""
-    s = np.minimum(np.asarray(toi, dtype=np.float64), 1.0)[..., None]
-    return np.asarray(p0) + s * np.asarray(disp)
+    TOI_TWINS.pick(toi_out.shape[0])(tuple(movers), tuple(bodies), segments, toi_out, hit_out)

@@ -1,8 +1,9 @@
 """Typed simulator configuration.
 
-Every field carries its default and a description; defaults follow ``DESIGN.md`` (our reading of
-the HAMRON paper's open points). Config holds values only, no logic. Models are frozen and refuse
-unknown keys, so a misspelt key in a file is an error rather than silently ignored.
+Every field carries its default and a description; defaults follow ``docs/design.md``
+("Modelling decisions": our reading of the HAMRON paper's open points). Config holds values
+only, no logic. Models are frozen and refuse unknown keys, so a misspelt key in a file is an
+error rather than silently ignored.
 """
 
 from __future__ import annotations

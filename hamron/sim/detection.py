@@ -6,41 +6,82 @@ j's velocity from two consecutive detections (not from the simulator's true velo
 j was not seen at the previous step), predicts ``horizon`` steps with a constant-velocity model,
 and writes the node features in robot i's frame. The same pass gives the paper's prediction
 penalty r_pred (eq. 2) and the intrusion flag used by the metrics.
+
+The kernel takes named bundles (``DetectionRobots``, ``DetectionHumans``, ``Tracks``,
+``DetectionParams``, ``Detections``; ``hamron.sim.bundle``) and runs as serial/parallel twins
+(``hamron.sim.parallel``).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
+from hamron.sim.bundle import bundle
 from hamron.sim.observation import NODE_RADIUS, NODE_TRAJ_START
+from hamron.sim.parallel import Twins
+
+
+@bundle
+class DetectionRobots(NamedTuple):
+    """The observers, also seen by each other (float64 unless noted)."""
+
+    pos: np.ndarray  # [E, R, 2] (m)
+    vel: np.ndarray  # [E, R, 2] (m/s), the ego node's own velocity
+    yaw: np.ndarray  # [E, R] (rad)
+    radius: np.ndarray  # [E, R] (m)
+    active: np.ndarray  # [E, R] bool: in the world
+
+
+@bundle
+class DetectionHumans(NamedTuple):
+    pos: np.ndarray  # [E, H, 2] (m)
+    radius: np.ndarray  # [E, H] (m)
+
+
+@bundle
+class Tracks(NamedTuple):
+    """What each robot saw at the previous step (read, then updated in place)."""
+
+    seen_pos: np.ndarray  # [E, R, N, 2] world positions at the previous detection
+    seen: np.ndarray  # [E, R, N] bool: node detected at the previous step
+
+
+@bundle
+class DetectionParams(NamedTuple):
+    dt: float  # time step (s): velocity estimate and prediction step
+    fov: float  # FoV2 (rad)
+    max_range: float  # detection range (m)
+    horizon: int  # predicted steps
+    r_collision: float  # r_c (negative), the prediction penalty's scale
+    intrusion_distance: float  # gap to a human below which a robot intrudes (m)
+
+
+@bundle
+class Detections(NamedTuple):
+    """The outputs, written fully."""
+
+    nodes: np.ndarray  # [E, R, N, F] float32 node features
+    mask: np.ndarray  # [E, R, N] bool visibility mask
+    r_pred: np.ndarray  # [E, R] prediction penalty (eq. 2)
+    intruding: np.ndarray  # [E, R] bool: within intrusion distance of a human
 
 
 @nb.njit(cache=True)
-def _detect_env(
-    e,
-    robot_pos,  # [E, R, 2]
-    robot_vel,  # [E, R, 2]
-    robot_yaw,  # [E, R]
-    robot_radius,  # [E, R]
-    robot_active,  # [E, R]
-    human_pos,  # [E, H, 2]
-    human_radius,  # [E, H]
-    seen_pos,  # [E, R, N, 2] in/out: world positions at the previous detection
-    seen,  # [E, R, N] in/out
-    dt,
-    fov,  # rad
-    det_range,
-    horizon,
-    r_collision,  # r_c (negative)
-    intrusion_distance,
-    nodes_out,  # [E, R, N, F] float32
-    mask_out,  # [E, R, N] bool
-    r_pred_out,  # [E, R]
-    intrusion_out,  # [E, R] bool
-):
+def _detect_env(e, robots, humans, tracks, params, out):
+    """Environment e; the bundles come as plain tuples (``hamron.sim.bundle``)."""
+    robots, humans, tracks = DetectionRobots(*robots), DetectionHumans(*humans), Tracks(*tracks)
+    params, out = DetectionParams(*params), Detections(*out)
+    robot_pos, robot_vel, robot_yaw = robots.pos, robots.vel, robots.yaw
+    robot_radius, robot_active = robots.radius, robots.active
+    human_pos, human_radius = humans.pos, humans.radius
+    seen_pos, seen = tracks.seen_pos, tracks.seen
+    dt, fov, det_range, horizon = params.dt, params.fov, params.max_range, params.horizon
+    r_collision, intrusion_distance = params.r_collision, params.intrusion_distance
+    nodes_out, mask_out, r_pred_out, intrusion_out = out.nodes, out.mask, out.r_pred, out.intruding
     R = robot_pos.shape[1]
     H = human_pos.shape[1]
     half_fov = 0.5 * fov
@@ -118,31 +159,30 @@ def _detect_env(
         r_pred_out[e, i] = best
 
 
-@nb.njit(cache=True, parallel=True)
-def _detect_parallel(*args):
-    for e in nb.prange(args[0].shape[0]):
-        _detect_env(e, *args)
-
-
 @nb.njit(cache=True)
-def _detect_serial(*args):
-    for e in range(args[0].shape[0]):
-        _detect_env(e, *args)
+def _detect_serial(robots, humans, tracks, params, out):
+    num_envs = Detections(*out).r_pred.shape[0]
+    for e in range(num_envs):
+        _detect_env(e, robots, humans, tracks, params, out)
 
 
-PARALLEL_MIN_ENVS = 8  # below this, thread start-up costs more than it saves
+@nb.njit(cache=True, parallel=True)
+def _detect_parallel(robots, humans, tracks, params, out):
+    num_envs = Detections(*out).r_pred.shape[0]
+    for e in nb.prange(num_envs):
+        _detect_env(e, robots, humans, tracks, params, out)
 
 
-def detect(robot_pos, *args) -> None:
-    """Fill the interaction graph of every robot (see the module docstring), in place.
+DETECT_TWINS = Twins(_detect_serial, _detect_parallel)
 
-    Inputs: robot_pos, robot_vel [E, R, 2], robot_yaw, robot_radius, robot_active [E, R],
-    human_pos [E, H, 2], human_radius [E, H], seen_pos [E, R, N, 2] and seen [E, R, N]
-    (the tracks, updated), dt, fov (rad), range, horizon, r_c, intrusion distance. Outputs:
-    nodes [E, R, N, F] float32, mask [E, R, N], r_pred [E, R], intruding [E, R].
-    """
-    kernel = _detect_parallel if robot_pos.shape[0] >= PARALLEL_MIN_ENVS else _detect_serial
-    kernel(robot_pos, *args)
+
+def detect(robots: DetectionRobots, humans: DetectionHumans, tracks: Tracks, params: DetectionParams,
+           out: Detections) -> None:
+    """Fill the interaction graph of every robot (see the module docstring) into ``out``, and
+    update ``tracks``, in place. Each bundle may be an instance or its ``pack``."""
+    out = tuple(out)
+    kernel = DETECT_TWINS.pick(len(out[0]))  # out[0]: the nodes, [E, R, N, F]
+    kernel(tuple(robots), tuple(humans), tuple(tracks), tuple(params), out)
 
 
 def node_entity_table(num_robots: int, num_humans: int) -> np.ndarray:

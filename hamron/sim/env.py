@@ -8,6 +8,7 @@ succeeded or collided) and ``truncated`` (a robot still running at max_steps) ar
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import Any
 
 import gymnasium as gym
@@ -15,7 +16,7 @@ import numpy as np
 
 from hamron.sim.observation import STATE_DIM, Observation
 from hamron.sim.scenario import Scenario
-from hamron.sim.simulator import Simulator, StepOut
+from hamron.sim.simulator import Simulator
 from hamron.sim.state import State
 
 
@@ -37,7 +38,6 @@ class VectorEnv:
         self.num_envs, self.num_robots = num_envs, self.sim.R
         self.rng = np.random.default_rng(seed)
         self.state: State | None = None
-        self.last_out: StepOut | None = None
 
     @property
     def config(self):
@@ -47,7 +47,6 @@ class VectorEnv:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self.state, obs = self.sim.reset(self.rng)
-        self.last_out = None
         return obs
 
     def stagger(self, rng: np.random.Generator) -> None:
@@ -61,12 +60,27 @@ class VectorEnv:
             raise RuntimeError("call reset() before stagger()")
         self.state.t[:] = rng.integers(0, self.config.max_steps, self.num_envs)
 
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the environment carries from step to step, as copies: ``{"state": {field:
+        array}, "rng": the generator's bit-generator state}`` (plain data, for a checkpoint)."""
+        if self.state is None:
+            raise RuntimeError("call reset() before state_dict()")
+        return {
+            "state": {f.name: getattr(self.state, f.name).copy() for f in fields(State)},
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`'s ``d``: the next ``step`` is the one that would have
+        followed when ``d`` was saved (its arrays are copied, so ``d`` can be loaded again)."""
+        self.state = State(**{f.name: np.array(d["state"][f.name], copy=True) for f in fields(State)})
+        self.rng.bit_generator.state = d["rng"]
+
     def step(self, actions: np.ndarray) -> tuple[Observation, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """actions [E, R, 2] (robot frame, m/s) -> obs, reward [E, R], terminated, truncated, info."""
         if self.state is None:
             raise RuntimeError("call reset() before step()")
         self.state, out = self.sim.step(self.state, actions, self.rng)
-        self.last_out = out
         info: dict[str, Any] = dict(out.terms)
         info.update(
             outcome=out.outcome, ep_steps=out.ep_steps, ep_length=out.ep_length,
@@ -75,12 +89,9 @@ class VectorEnv:
         )  # fmt: skip
         return out.obs, out.reward, out.terminated, out.truncated, info
 
-    def agent_spaces(self) -> tuple[gym.spaces.Dict, gym.spaces.Box]:
-        """Observation and action space of one robot."""
-        return agent_spaces(self.sim)
-
 
 def agent_spaces(sim: Simulator) -> tuple[gym.spaces.Dict, gym.spaces.Box]:
+    """Observation and action space of one robot."""
     cfg = sim.cfg
     big = np.float32(1e4)
     obs_space = gym.spaces.Dict(

@@ -12,6 +12,13 @@ import numba as nb
 import numpy as np
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def norm(x, y):
+    """|(x, y)|. Kernels use this, not math.hypot: hypot guards against an overflow they never
+    meet, at a cost (docs/performance.md)."""
+    return math.sqrt(x * x + y * y)
+
+
 @nb.njit(cache=True)
 def point_segment_distance(px, py, ax, ay, bx, by):
     """Distance (m) from the point (px, py) to the segment (ax, ay)-(bx, by)."""

@@ -37,36 +37,68 @@ Culling is used when the ray angles are evenly spaced, increasing and span at mo
 ``observation.lidar_angles`` makes them); otherwise every ray is tested against every object,
 with the same results. Arithmetic is plain IEEE float64 (``fastmath=False``).
 
-Small batches (``E < PARALLEL_MIN_ENVS``, default 8) run a serial twin of the kernel, which
-avoids the thread-pool launch cost; both twins are distinct compiled functions, so numba's
-on-disk cache keeps them apart. On a machine whose cores are busy with other processes, the
-OpenMP threading layer's default spin-waiting makes the parallel kernel slower than the serial
-one (measured 2-4x); ``OMP_WAIT_POLICY=PASSIVE`` in the environment, set before the first
-parallel call, avoids that (see ``bench/lidar_bench.py``).
+The kernel takes three named bundles (``LidarRobots``, ``LidarWorld``, ``LidarParams``;
+``hamron.sim.bundle``) and runs as serial/parallel twins (``hamron.sim.parallel``: the
+threshold and the cache policy). On a machine whose cores are busy with other processes, set
+``OMP_WAIT_POLICY=PASSIVE`` before the first parallel call (``docs/performance.md`` has the
+measurements).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["lidar_scan", "lidar_points"]
+from hamron.sim.bundle import bundle
+from hamron.sim.parallel import Twins
+
+__all__ = ["LidarParams", "LidarRobots", "LidarWorld", "lidar_points", "lidar_scan"]
 
 _TWO_PI = 2.0 * math.pi
 _LINE_EPS = 1e-9  # m: an origin this close to a segment's line disables that segment's culling
-PARALLEL_MIN_ENVS = 8  # batches with fewer environments run the serial twin
 _PARALLEL_SIN = 1e-12  # a ray within this sine of a segment's direction counts as parallel
 
 
-@njit(cache=True, nogil=True)
-def _ray_setup(ray_angles):
-    """Unit directions of the ray angles and the culling parameters.
+@bundle
+class LidarRobots(NamedTuple):
+    """The robots that cast rays (float64 and int64 arrays, C-contiguous)."""
 
-    Returns (ca [n], sa [n], a0, step, centre, cull): ray k at ``a0 + k * step`` when ``cull``;
-    ``centre`` is the middle of the ray span.
+    origin: np.ndarray  # [E, R, 2] ray origins (robot centres), world frame (m)
+    yaw: np.ndarray  # [E, R] headings (rad)
+    self_circle: np.ndarray  # [R] int64 index in C of robot r's own body (its rays ignore it), -1: none
+
+
+@bundle
+class LidarWorld(NamedTuple):
+    """What the rays can hit."""
+
+    circles: np.ndarray  # [E, C, 3] (x, y, radius) of every circular body (m)
+    circle_valid: np.ndarray  # [E, C] bool, False entries are ignored
+    segments: np.ndarray  # [E, W, 4] walls (x1, y1, x2, y2) (m)
+
+
+@bundle
+class LidarParams(NamedTuple):
+    """The sensor: ray angles and range."""
+
+    ray_angles: np.ndarray  # [n] float64 ray angles relative to the yaw (rad)
+    max_range: float  # range of a ray that hits nothing (m)
+
+
+@njit(cache=True, nogil=True)
+def _ray_setup(params):
+    """Unit directions of the ray angles of ``params`` (a plain ``LidarParams``) and the
+    culling parameters.
+
+    Returns the tuple ``rays = (ca [n], sa [n], a0, step, centre, cull)`` that ``_scan_env``
+    unpacks: ray k at ``a0 + k * step`` when ``cull``; ``centre`` is the middle of the ray span.
+    A plain tuple, not a named one: a named tuple built inside a kernel cannot enter a
+    ``prange`` body (``hamron.sim.bundle``).
     """
+    ray_angles = LidarParams(*params).ray_angles
     n = ray_angles.shape[0]
     ca = np.empty(n)  # [n]
     sa = np.empty(n)  # [n]
@@ -167,9 +199,15 @@ def _segment_rays(out_row, dx, dy, qx, qy, sx, sy, tiny, k0, k1):
 
 
 @njit(cache=True, nogil=True)
-def _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
-              ca, sa, a0, step, centre, cull, max_range, out):
-    """All rays of all robots of environment e, written into out[e]."""
+def _scan_env(e, robots, world, params, rays, out):
+    """All rays of all robots of environment e, written into out[e]. ``robots``, ``world`` and
+    ``params`` are plain tuples of the bundles (``hamron.sim.bundle``)."""
+    robots = LidarRobots(*robots)
+    world = LidarWorld(*world)
+    max_range = LidarParams(*params).max_range
+    origin, yaw, self_circle = robots.origin, robots.yaw, robots.self_circle
+    circles, circle_valid, segments = world.circles, world.circle_valid, world.segments
+    ca, sa, a0, step, centre, cull = rays  # from _ray_setup
     R = origin.shape[1]
     C = circles.shape[1]
     W = segments.shape[1]
@@ -286,49 +324,32 @@ def _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
                     _segment_rays(row, dx, dy, qx, qy, sx, sy_, tiny, k0, k1)
 
 
-@njit(cache=True, parallel=True)
-def _scan_parallel(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
-                   max_range, out):
-    ca, sa, a0, step, centre, cull = _ray_setup(ray_angles)
-    for e in prange(origin.shape[0]):
-        _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
-                  ca, sa, a0, step, centre, cull, max_range, out)
-
-
 @njit(cache=True)
-def _scan_serial(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
-                 max_range, out):
-    ca, sa, a0, step, centre, cull = _ray_setup(ray_angles)
-    for e in range(origin.shape[0]):
-        _scan_env(e, origin, yaw, circles, circle_valid, self_circle, segments,
-                  ca, sa, a0, step, centre, cull, max_range, out)
+def _scan_serial(robots, world, params, out):
+    rays = _ray_setup(params)
+    for e in range(out.shape[0]):
+        _scan_env(e, robots, world, params, rays, out)
 
 
-def lidar_scan(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
-               max_range, out) -> None:
+@njit(cache=True, parallel=True)
+def _scan_parallel(robots, world, params, out):
+    rays = _ray_setup(params)
+    for e in prange(out.shape[0]):
+        _scan_env(e, robots, world, params, rays, out)
+
+
+SCAN_TWINS = Twins(_scan_serial, _scan_parallel)
+
+
+def lidar_scan(robots: LidarRobots, world: LidarWorld, params: LidarParams, out: np.ndarray) -> None:
     """Cast every robot's LiDAR rays; writes ranges (m) into ``out`` in place.
 
-    Args:
-        origin: ``[E, R, 2]`` float64, ray origins (robot centres), world frame (m).
-        yaw: ``[E, R]`` float64, robot headings (rad).
-        circles: ``[E, C, 3]`` float64, (x, y, radius) of every circular body (m).
-        circle_valid: ``[E, C]`` bool, False entries are ignored.
-        self_circle: ``[R]`` int64, index in C of robot r's own body (ignored by its rays), -1
-            for none.
-        segments: ``[E, W, 4]`` float64, walls (x1, y1, x2, y2) (m).
-        ray_angles: ``[n]`` float64, ray angles relative to the yaw (rad).
-        max_range: range of a ray that hits nothing (m).
-        out: ``[E, R, n]`` float64, written fully: distances in [0, max_range]; 0 for every ray
-            of a robot whose centre is inside (or on) a non-self circle.
-
-    All arrays must be C-contiguous with these dtypes (numba compiles one version per layout).
+    ``out`` ``[E, R, n]`` float64 is written fully: distances in [0, max_range]; 0 for every ray
+    of a robot whose centre is inside (or on) a non-self circle. All arrays must be C-contiguous
+    with the dtypes of the bundles' fields, and ``max_range`` a float (numba compiles one version
+    per type).
     """
-    if origin.shape[0] < PARALLEL_MIN_ENVS:
-        _scan_serial(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
-                     float(max_range), out)
-    else:
-        _scan_parallel(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles,
-                       float(max_range), out)
+    SCAN_TWINS.pick(out.shape[0])(tuple(robots), tuple(world), tuple(params), out)
 
 
 def lidar_points(origin, yaw, ranges, ray_angles) -> np.ndarray:

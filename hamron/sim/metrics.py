@@ -29,6 +29,7 @@ from hamron.sim.state import (
 )
 
 Z95 = 1.959963984540054
+COLLISIONS = (COLLISION_HUMAN, COLLISION_ROBOT, COLLISION_OBSTACLE, COLLISION_WALL)
 
 
 @dataclass
@@ -92,23 +93,43 @@ class EpisodeLog:
     def __len__(self) -> int:
         return len(self.outcome)
 
+    def counts(self) -> dict[str, int]:
+        """Robot-episodes by outcome (see :func:`outcome_counts`)."""
+        return outcome_counts(np.array(self.outcome, int))
+
+    def mean_intrusion_percent(self) -> float:
+        """The summary's ``intrusion_ratio`` mean (no interval); nan when the log is empty."""
+        if not self.outcome:
+            return math.nan
+        return float(np.mean(intrusion_percent(np.array(self.intrusions, int), np.array(self.steps, int))))
+
     def summary(self) -> dict[str, Metric]:
         return summarize(np.array(self.outcome, int), np.array(self.steps, int), np.array(self.length), np.array(self.intrusions, int), self.dt)
 
 
+def outcome_counts(outcome: np.ndarray) -> dict[str, int]:
+    """Robot-episodes by outcome: ``success``, ``collision`` (any kind), ``timeout`` and
+    ``collision_{human,robot,obstacle,wall}``; RUNNING entries count in none."""
+    out = {
+        "success": int((outcome == SUCCESS).sum()),
+        "collision": int(np.isin(outcome, COLLISIONS).sum()),
+        "timeout": int((outcome == TIMEOUT).sum()),
+    }
+    for code in COLLISIONS:
+        out[OUTCOME_NAMES[code]] = int((outcome == code).sum())
+    return out
+
+
+def intrusion_percent(intrusions: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """Percent of each robot-episode's steps spent intruding (0 for an episode of no steps)."""
+    return 100.0 * intrusions / np.maximum(steps, 1)
+
+
 def summarize(outcome: np.ndarray, steps: np.ndarray, length: np.ndarray, intrusions: np.ndarray, dt: float) -> dict[str, Metric]:
     n = len(outcome)
-    collided = np.isin(outcome, [COLLISION_HUMAN, COLLISION_ROBOT, COLLISION_OBSTACLE, COLLISION_WALL])
+    out = {name: wilson(count, n) for name, count in outcome_counts(outcome).items()}
     ok = outcome == SUCCESS
-    out = {
-        "success": wilson(int(ok.sum()), n),
-        "collision": wilson(int(collided.sum()), n),
-        "timeout": wilson(int((outcome == TIMEOUT).sum()), n),
-    }
-    for code in (COLLISION_HUMAN, COLLISION_ROBOT, COLLISION_OBSTACLE, COLLISION_WALL):
-        out[OUTCOME_NAMES[code]] = wilson(int((outcome == code).sum()), n)
-    ratio = 100.0 * intrusions / np.maximum(steps, 1)
-    out["intrusion_ratio"] = mean_interval(ratio)
+    out["intrusion_ratio"] = mean_interval(intrusion_percent(intrusions, steps))
     out["travel_time"] = mean_interval(steps[ok] * dt)
     out["travel_length"] = mean_interval(length[ok])
     return out

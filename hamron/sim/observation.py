@@ -42,7 +42,6 @@ S = {name: i for i, name in enumerate(STATE_FIELDS)}  # state column by name
 NODE_TYPES = ("ego", "robot", "human")
 # Node features: one-hot type, radius, then the observed position and `horizon` predicted ones,
 # all in the ego robot's frame: [is_ego, is_robot, is_human, radius, p0x, p0y, p1x, p1y, ...].
-NODE_TYPE_SLICE = slice(0, 3)
 NODE_RADIUS = 3
 NODE_TRAJ_START = 4
 
@@ -71,10 +70,6 @@ class Observation:
     nodes: np.ndarray  # [..., N, NODE_DIM] float32
     mask: np.ndarray  # [..., N] bool
     active: np.ndarray  # [...] bool
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return self.active.shape
 
     def flat(self) -> Observation:
         """Fold every leading batch dimension into one agent axis [B]."""

@@ -3,19 +3,21 @@
 Agents are ``robot_0 .. robot_{R-1}``. Observations are dicts ``{"lidar", "state", "nodes",
 "mask"}`` (see ``hamron.sim.observation``); actions are (vx, vy) in the robot frame. By default a
 robot that succeeds or collides is terminated and leaves the world ('remove' end mode); the
-episode is truncated for everyone still running at max_steps.
+episode is truncated for everyone still running at max_steps. Needs the ``pettingzoo`` extra
+(``pip install 'hamron[pettingzoo]'``); build one with :func:`parallel_env`.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 
 import numpy as np
 from pettingzoo import ParallelEnv
 
 from hamron.sim.env import agent_spaces
 from hamron.sim.observation import Observation
-from hamron.sim.scenario import Scenario
+from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.simulator import Simulator
 from hamron.sim.state import OUTCOME_NAMES
 
@@ -79,5 +81,13 @@ class HamronParallelEnv(ParallelEnv):
         return observations, rewards, terms, truncs, infos
 
 
-def parallel_env(scenario: Scenario, **kwargs) -> HamronParallelEnv:
-    return HamronParallelEnv(scenario, **kwargs)
+def parallel_env(
+    scenario: str | os.PathLike | Scenario = "paper_default", robots: int | None = None, **kwargs
+) -> HamronParallelEnv:
+    """PettingZoo's constructor convention: ``parallel_env()`` is the paper's setting;
+    ``scenario`` is a scenario name, a JSON file or a :class:`Scenario`; ``robots`` overrides its
+    robot count; other keywords go to :class:`HamronParallelEnv` (``end_mode``)."""
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if robots is not None:
+        sc = sc.with_robots(robots)
+    return HamronParallelEnv(sc, **kwargs)

@@ -6,11 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
+from hamron import palette
 from hamron.sim.lidar import lidar_points
 from hamron.sim.scenario import Scenario
 from hamron.sim.simulator import Simulator
 
-ROBOT, OTHER_ROBOT, HUMAN, OBSTACLE = "#f28e2b", "#e377c2", "#4e79a7", "#7f7f7f"
+ROBOT, HUMAN, OBSTACLE, WALL = (palette.rgb01(c) for c in (palette.ROBOT, palette.HUMAN, palette.OBSTACLE, palette.WALL))
 
 
 def render_scenario(scenario: Scenario, path: Path, seed: int = 0, lidar: bool = True) -> Path:
@@ -30,7 +31,7 @@ def render_scenario(scenario: Scenario, path: Path, seed: int = 0, lidar: bool =
     ax.set_aspect("equal")
     ax.set_title(f"{scenario.name}  (seed {seed})")
     for w in st.walls[0]:
-        ax.plot([w[0], w[2]], [w[1], w[3]], color="black", lw=2)
+        ax.plot([w[0], w[2]], [w[1], w[3]], color=WALL, lw=2)
     for o in st.obstacles[0]:
         ax.add_patch(Circle(o[:2], o[2], color=OBSTACLE))
     if lidar:

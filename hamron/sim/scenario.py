@@ -20,8 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from hamron.files import atomic_write_text
 from hamron.sim.config import SimConfig
 from hamron.sim.geometry import point_segment_distance
+from hamron.workspace import Workspace, scenario_entries
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 
 Vec2 = tuple[float, float]
@@ -205,25 +205,29 @@ def check_name(name: str) -> str:
     return name
 
 
-def load_scenario(name_or_path: str | os.PathLike, directory: Path = SCENARIO_DIR) -> Scenario:
-    """Load a scenario by name (``paper_default``) from ``directory`` or from a file path."""
+def load_scenario(name_or_path: str | os.PathLike, directory: Path | None = None) -> Scenario:
+    """Load a scenario from a file path (``*.json``, or any existing file) or by name: a shipped
+    scenario (``paper_default``), else ``NAME.json`` in ``directory`` (default: the current
+    workspace's ``scenarios/``, see :mod:`hamron.workspace`)."""
     p = Path(name_or_path)
     if p.suffix == ".json" or p.exists():
         if not p.is_file():
             raise ScenarioError(f"{p}: no such scenario file")
         return parse_scenario(p.read_text(), str(p))
-    path = directory / f"{check_name(str(name_or_path))}.json"
-    if not path.is_file():
-        known = ", ".join(list_scenarios(directory)) or "none"
-        raise ScenarioError(f"unknown scenario {str(name_or_path)!r} (known: {known})")
+    name = check_name(str(name_or_path))
+    entries = scenario_entries(Workspace.at().scenarios if directory is None else directory)
+    if name not in entries:
+        raise ScenarioError(f"unknown scenario {name!r} (known: {', '.join(entries) or 'none'})")
+    path = entries[name].path
     return parse_scenario(path.read_text(), str(path))
 
 
-def list_scenarios(directory: Path = SCENARIO_DIR) -> list[str]:
-    return sorted(p.stem for p in directory.glob("*.json"))
+def list_scenarios(directory: Path | None = None) -> list[str]:
+    """Names :func:`load_scenario` finds: the shipped ones, then those in ``directory``."""
+    return list(scenario_entries(Workspace.at().scenarios if directory is None else directory))
 
 
-def save_scenario(scenario: Scenario, directory: Path = SCENARIO_DIR, name: str | None = None) -> Path:
+def save_scenario(scenario: Scenario, directory: Path, name: str | None = None) -> Path:
     """Write ``directory/NAME.json`` atomically (temporary file, then rename)."""
     name = check_name(name or scenario.name)
     directory.mkdir(parents=True, exist_ok=True)

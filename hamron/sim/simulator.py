@@ -19,18 +19,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hamron.sim.collision import swept_toi
-from hamron.sim.detection import detect, node_entity_table, robot_node_index
-from hamron.sim.dynamics import advance, intrinsic_state, robot_velocity
-from hamron.sim.lidar import lidar_scan
+from hamron.sim.collision import Bodies, Movers, swept_toi
+from hamron.sim.detection import (
+    DetectionHumans,
+    DetectionParams,
+    DetectionRobots,
+    Detections,
+    Tracks,
+    detect,
+    node_entity_table,
+    robot_node_index,
+)
+from hamron.sim.dynamics import AdvanceParams, AdvanceState, Motion, Outcomes, advance, intrinsic_state, robot_velocity
+from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
 from hamron.sim.observation import STATE_DIM, Observation, lidar_angles, node_dim
 from hamron.sim.scenario import Scenario
-from hamron.sim.social_force import social_force_params, social_force_velocity
+from hamron.sim.social_force import Crowd, Surroundings, social_force_params, social_force_velocity
 from hamron.sim.spawn import (
     CIRCLE_MARGIN,
     HUMAN_MODES,
     MARGIN,
     GenerationError,
+    HumanMotion,
+    Humans,
+    Layout,
+    ObstacleDraw,
+    RobotClearance,
+    RobotRows,
+    Robots,
+    SpawnRules,
     refresh_human_goals,
     spawn_humans,
     spawn_obstacles,
@@ -39,6 +56,7 @@ from hamron.sim.spawn import (
 from hamron.sim.state import RUNNING, State
 
 SPAWN_TRIES = 4000  # candidates per entity before a placement is declared impossible
+GOAL_TRIES = 50  # candidates for a walking human's next goal before it walks back to its start
 SPAWN_HUMAN_MARGIN = 0.3  # extra berth around humans at spawn: they move (m)
 LAYOUT_TRIES = 20  # fresh layouts an environment may draw before a scenario is declared impossible
 
@@ -95,11 +113,30 @@ class Simulator:
         self.robot_node = robot_node_index(self.R)
         self.n_fixed_humans = len(scenario.humans.fixed)
         self.n_fixed_robots = len(scenario.robots.fixed)
-        self.human_mode = HUMAN_MODES[scenario.humans.mode]
-        self.sf_params = social_force_params(self.cfg.human.social_force, self.cfg.dt)
         self.human_active = np.ones((num_envs, self.H), bool)  # humans never leave the world
         self.static_valid = np.ones((num_envs, self.O + self.H), bool)
         self.zeros_obstacle_disp = np.zeros((num_envs, self.O, 2))
+        # The kernels' constant bundles, typed once (float, int) so that numba compiles once.
+        cfg, det = self.cfg, self.cfg.detection
+        self.sf_params = social_force_params(cfg.human.social_force, cfg.dt)
+        self.lidar_params = LidarParams(ray_angles=self.ray_angles, max_range=float(lid.max_range))
+        self.detection_params = DetectionParams(
+            dt=float(cfg.dt), fov=float(np.deg2rad(det.fov_deg)), max_range=float(det.max_range),
+            horizon=int(det.horizon), r_collision=float(cfg.reward.collision),
+            intrusion_distance=float(cfg.reward.intrusion_distance),
+        )  # fmt: skip
+        self.advance_params = AdvanceParams(
+            n_obstacles=self.O, n_humans=self.H, n_circles=self.C, dt=float(cfg.dt), max_steps=int(cfg.max_steps)
+        )
+        self.human_motion = HumanMotion(
+            mode=HUMAN_MODES[scenario.humans.mode], n_fixed=self.n_fixed_humans, inset=CIRCLE_MARGIN,
+            goal_tolerance=float(cfg.human.goal_tolerance),
+        )  # fmt: skip
+        self.spawn_rules = SpawnRules(margin=MARGIN, tries=SPAWN_TRIES)
+        self.goal_rules = SpawnRules(margin=MARGIN, tries=GOAL_TRIES)
+        self.robot_clearance = RobotClearance(
+            min_goal_distance=float(cfg.robot.min_goal_distance), human_margin=SPAWN_HUMAN_MARGIN
+        )
 
     # ------------------------------------------------------------------ reset
     def reset(self, rng: np.random.Generator) -> tuple[State, Observation]:
@@ -178,10 +215,10 @@ class Simulator:
         keep_clear = [(*a.start, rr) for a in sc.robots.fixed] + [(*a.goal, rr) for a in sc.robots.fixed]
         keep_clear += [(*a.start, hr) for a in sc.humans.fixed] + [(*a.goal, hr) for a in sc.humans.fixed]
         ro = sc.obstacles.random
-        spawn_obstacles(
-            rng, envs64, st.obstacles, len(sc.obstacles.fixed), ro.radius_min, ro.radius_max,
-            np.array(keep_clear, np.float64).reshape(-1, 3), st.walls, self.half, MARGIN, SPAWN_TRIES, found,
-        )  # fmt: skip
+        layout = self._layout(st)
+        draw = ObstacleDraw(n_fixed=len(sc.obstacles.fixed), radius_min=float(ro.radius_min), radius_max=float(ro.radius_max))
+        keep_clear = np.array(keep_clear, np.float64).reshape(-1, 3)
+        spawn_obstacles(rng, envs64, layout, draw, keep_clear, self.spawn_rules, found)
         note(found, f"could not place {ro.count} random obstacles clear of each other, the walls and the fixed agents")
 
         # Humans: fixed ones walk back and forth; random ones by the scenario's mode.
@@ -190,11 +227,7 @@ class Simulator:
             st.human_goal[envs, k] = a.goal
             st.human_start[envs, k] = a.start
         robots_fixed = np.array([[*a.start, rr] for a in sc.robots.fixed], np.float64).reshape(-1, 3)
-        spawn_humans(
-            rng, envs64, self.human_mode, self.n_fixed_humans, st.human_pos, st.human_goal, st.human_start,
-            st.human_radius, st.obstacles, robots_fixed, st.walls, self.half, CIRCLE_MARGIN, MARGIN,
-            SPAWN_TRIES, found,
-        )  # fmt: skip
+        spawn_humans(rng, envs64, self._humans(st), layout, self.human_motion, robots_fixed, self.spawn_rules, found)
         note(found, f"could not place the {sc.humans.count} random humans ({sc.humans.mode}) clear of obstacles, walls and each other")
         st.human_speed[envs] = self.cfg.human.pref_speed
         if sc.humans.mode == "static":
@@ -225,13 +258,21 @@ class Simulator:
         the active ones. Returns found [m]."""
         found = np.zeros(len(rows_e), bool)
         if len(rows_e):
+            rows = RobotRows.pack(env=rows_e.astype(np.int64), robot=rows_k.astype(np.int64))
+            robots = Robots.pack(pos=st.robot_pos, goal=st.robot_goal, radius=st.robot_radius, placed=st.robot_active)
             spawn_robots(
-                rng, rows_e.astype(np.int64), rows_k.astype(np.int64), st.robot_pos, st.robot_goal,
-                st.robot_radius, st.robot_active, st.human_pos, st.human_radius, st.obstacles,
-                st.walls, self.half, self.cfg.robot.min_goal_distance, MARGIN, SPAWN_HUMAN_MARGIN,
-                SPAWN_TRIES, found,
-            )  # fmt: skip
+                rng, rows, robots, self._humans(st), self._layout(st), self.robot_clearance, self.spawn_rules, found
+            )
         return found
+
+    def _layout(self, st: State) -> tuple:
+        return Layout.pack(obstacles=st.obstacles, walls=st.walls, half=self.half)
+
+    @staticmethod
+    def _humans(st: State) -> tuple:
+        return Humans.pack(
+            pos=st.human_pos, goal=st.human_goal, start=st.human_start, radius=st.human_radius, speed=st.human_speed
+        )
 
     # ------------------------------------------------------------------- step
     def step(self, state: State, action: np.ndarray, rng: np.random.Generator) -> tuple[State, StepOut]:
@@ -249,41 +290,43 @@ class Simulator:
         v = np.empty((E, R, 2))
         robot_velocity(act, st.robot_yaw, st.robot_speed, active, v)
         hv = np.empty_like(st.human_vel)
-        social_force_velocity(
-            st.human_pos, st.human_vel, st.human_goal, st.human_speed, self.human_active[:E],
-            st.obstacles, st.walls, self.sf_params, dt, hv,
-        )  # fmt: skip
+        crowd = Crowd.pack(
+            pos=st.human_pos, vel=st.human_vel, goal=st.human_goal, pref_speed=st.human_speed, active=self.human_active[:E]
+        )
+        surroundings = Surroundings.pack(obstacles=st.obstacles, segments=st.walls)
+        social_force_velocity(crowd, surroundings, self.sf_params, dt, hv)
         rdisp, hdisp = v * dt, hv * dt
 
         # 2. Swept collisions over the step: robots against every other body, all moving.
-        circ_p0 = np.concatenate([st.obstacles[..., :2], st.human_pos, st.robot_pos], 1)  # [E, C, 2]
-        circ_disp = np.concatenate([self.zeros_obstacle_disp, hdisp, rdisp], 1)
-        circ_r = np.concatenate([st.obstacles[..., 2], st.human_radius, st.robot_radius], 1)  # [E, C]
-        circ_valid = np.concatenate([self.static_valid, active], 1)
+        movers = Movers.pack(
+            p0=st.robot_pos, disp=rdisp, radius=st.robot_radius, valid=active, self_circle=self.robot_self_circle
+        )
+        bodies = Bodies.pack(
+            p0=np.concatenate([st.obstacles[..., :2], st.human_pos, st.robot_pos], 1),  # [E, C, 2]
+            disp=np.concatenate([self.zeros_obstacle_disp, hdisp, rdisp], 1),
+            radius=np.concatenate([st.obstacles[..., 2], st.human_radius, st.robot_radius], 1),  # [E, C]
+            valid=np.concatenate([self.static_valid, active], 1),
+        )
         toi = np.empty((E, R))
         hit = np.empty((E, R), np.int64)
-        swept_toi(
-            st.robot_pos, rdisp, st.robot_radius, active, circ_p0, circ_disp, circ_r, circ_valid,
-            self.robot_self_circle, st.walls, toi, hit,
-        )  # fmt: skip
+        swept_toi(movers, bodies, st.walls, toi, hit)
 
         # 3. Move, reach goals, stop at contacts; potential reward (eq. 3) and counters.
         success, collided, truncated = (np.empty((E, R), bool) for _ in range(3))
         outcome = np.empty((E, R), np.int8)
         potential = np.empty((E, R))
-        advance(
-            v, toi, hit, self.O, self.H, self.C, dt, cfg.max_steps, st.robot_pos, st.robot_vel,
-            st.robot_yaw, st.robot_goal, st.robot_radius, active, st.goal_dist, st.ep_steps,
-            st.ep_length, st.ep_intrusions, st.intruding, st.t, success, collided, truncated,
-            outcome, potential,
+        robots = AdvanceState.pack(
+            t=st.t, pos=st.robot_pos, vel=st.robot_vel, yaw=st.robot_yaw, goal=st.robot_goal, radius=st.robot_radius,
+            active=active, goal_dist=st.goal_dist, ep_steps=st.ep_steps, ep_length=st.ep_length,
+            ep_intrusions=st.ep_intrusions, intruding=st.intruding,
         )  # fmt: skip
+        outcomes = Outcomes.pack(
+            success=success, collided=collided, truncated=truncated, outcome=outcome, potential=potential
+        )
+        advance(Motion.pack(velocity=v, toi=toi, hit=hit), self.advance_params, robots, outcomes)
         st.human_pos += hdisp
         st.human_vel = hv
-        refresh_human_goals(
-            rng, self.human_mode, self.n_fixed_humans, st.human_pos, st.human_goal, st.human_start,
-            st.human_speed, st.human_radius, st.obstacles, st.walls, self.half,
-            cfg.human.goal_tolerance, CIRCLE_MARGIN, MARGIN, 50,
-        )  # fmt: skip
+        refresh_human_goals(rng, self._humans(st), self._layout(st), self.human_motion, self.goal_rules)
         terminated = success | collided
         ended = outcome != RUNNING
         ep_steps = np.where(ended, st.ep_steps, 0)
@@ -363,7 +406,6 @@ class Simulator:
     def _observe(self, st: State, envs: np.ndarray | None = None) -> tuple[Observation, np.ndarray]:
         """Sense (LiDAR, detection) in place for ``envs`` (all if None): updates the tracks."""
         sub = st if envs is None else st.select_many(envs)
-        cfg = self.cfg
         E = sub.robot_pos.shape[0]
         R, N = self.R, self.N
         circles = np.concatenate(
@@ -372,21 +414,20 @@ class Simulator:
         )  # fmt: skip
         valid = np.concatenate([self.static_valid[:E], sub.robot_active], 1)
         lidar = np.empty((E, R, len(self.ray_angles)))
-        lidar_scan(
-            sub.robot_pos, sub.robot_yaw, circles, valid, self.robot_self_circle, sub.walls,
-            self.ray_angles, cfg.lidar.max_range, lidar,
-        )  # fmt: skip
+        casters = LidarRobots.pack(origin=sub.robot_pos, yaw=sub.robot_yaw, self_circle=self.robot_self_circle)
+        world = LidarWorld.pack(circles=circles, circle_valid=valid, segments=sub.walls)
+        lidar_scan(casters, world, self.lidar_params, lidar)
         nodes = np.empty((E, R, N, self.node_dim), np.float32)
         mask = np.empty((E, R, N), bool)
         r_pred = np.empty((E, R))
         intruding = np.empty((E, R), bool)
-        det = cfg.detection
-        detect(
-            sub.robot_pos, sub.robot_vel, sub.robot_yaw, sub.robot_radius, sub.robot_active,
-            sub.human_pos, sub.human_radius, sub.seen_pos, sub.seen, cfg.dt, np.deg2rad(det.fov_deg),
-            det.max_range, det.horizon, cfg.reward.collision, cfg.reward.intrusion_distance,
-            nodes, mask, r_pred, intruding,
-        )  # fmt: skip
+        robots = DetectionRobots.pack(
+            pos=sub.robot_pos, vel=sub.robot_vel, yaw=sub.robot_yaw, radius=sub.robot_radius, active=sub.robot_active
+        )
+        humans = DetectionHumans.pack(pos=sub.human_pos, radius=sub.human_radius)
+        tracks = Tracks.pack(seen_pos=sub.seen_pos, seen=sub.seen)
+        out = Detections.pack(nodes=nodes, mask=mask, r_pred=r_pred, intruding=intruding)
+        detect(robots, humans, tracks, self.detection_params, out)
         sub.intruding = intruding
         if envs is not None:
             st.seen[envs], st.seen_pos[envs], st.intruding[envs] = sub.seen, sub.seen_pos, sub.intruding

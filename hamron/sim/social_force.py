@@ -56,7 +56,8 @@ jitter positions (CrowdNav does). A human on its goal hovers within ~0.13 m of i
 Usage (the caller integrates positions)::
 
     params = social_force_params(cfg.human.social_force, cfg.dt)
-    social_force_velocity(pos, vel, goal, pref_speed, active, obstacles, segments,
+    crowd = Crowd(pos=pos, vel=vel, goal=goal, pref_speed=pref_speed, active=active)
+    social_force_velocity(crowd, Surroundings(obstacles=obstacles, segments=segments),
                           params, cfg.dt, out_vel)
     pos += out_vel * cfg.dt          # out_vel is 0 for inactive humans
     vel, out_vel = out_vel, vel      # swap buffers (or pass out_vel=vel: in place is safe)
@@ -65,46 +66,76 @@ Padding: a circle with radius <= 0 and a segment of zero length are ignored, so 
 with fewer obstacles or walls pad their rows with zeros. Inactive humans neither move (their
 out_vel is 0) nor repel.
 
-``env_social_force`` is the per-environment kernel (``@njit``, serial) for a fused simulator
-step kernel that runs its own ``prange`` over environments.
+``env_social_force`` is the per-environment kernel (``@njit``, serial) that both twins
+(``hamron.sim.parallel``: the threshold and the cache policy) run for each environment.
 
 Implementation. Per environment the active humans and the circles are packed into padded
 structure-of-arrays rows, and the inner loops run branch-free so that LLVM vectorises them
 (AVX2, 4 doubles); exp is ``exp_neg``, a vectorisable polynomial (relative error < 1e-13). The
 sums over others run in a fixed order, so the serial path, the parallel path, a cached and a
-fresh compilation all give the same bits. Cost with 15 humans, 15 circles and 4 walls, measured
-on our shared 2-core machine (best of 40 runs; busy neighbours can make it several times worse,
-the parallel path most): about 4 us of one core per environment; E = 256 on 2 threads ~2 us
-per environment; a whole E = 1 call ~5.4 us.
+fresh compilation all give the same bits. Its cost is in ``docs/performance.md``.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
-import numpy.typing as npt
 
+from hamron.sim.bundle import bundle
 from hamron.sim.config import SocialForceConfig
+from hamron.sim.parallel import Twins
 
 __all__ = [
-    "N_PARAMS",
+    "Crowd",
+    "SocialForceParams",
+    "Surroundings",
     "env_social_force",
     "social_force_params",
     "social_force_velocity",
 ]
 
-# Layout of the params tuple (all floats):
-# (tau, v0, sigma, u0, r, max_speed_factor, step_time, cos_half_fov, out_of_view_factor)
-N_PARAMS = 9
+
+@bundle
+class Crowd(NamedTuple):
+    """The humans (float64 arrays unless noted, C-contiguous)."""
+
+    pos: np.ndarray  # [E, H, 2] world frame (m)
+    vel: np.ndarray  # [E, H, 2] current velocity (m/s)
+    goal: np.ndarray  # [E, H, 2] goal position (m)
+    pref_speed: np.ndarray  # [E, H] preferred speed (m/s); 0: standing human
+    active: np.ndarray  # [E, H] bool; False: ignored, neither moves nor repels
+
+
+@bundle
+class Surroundings(NamedTuple):
+    """The static world the humans keep away from."""
+
+    obstacles: np.ndarray  # [E, O, 3] circles (x, y, r); r <= 0 is padding
+    segments: np.ndarray  # [E, W, 4] walls (x1, y1, x2, y2); zero length is padding
+
+
+@bundle
+class SocialForceParams(NamedTuple):
+    """The model's parameters, all floats (``social_force_params`` builds it from the config)."""
+
+    tau: float  # relaxation time (s)
+    v0: float  # human-human potential strength (m^2/s^2)
+    sigma: float  # human-human potential range (m)
+    u0: float  # obstacle/wall potential strength (m^2/s^2)
+    r: float  # obstacle/wall potential range (m)
+    max_speed_factor: float  # speed cap as a multiple of the preferred speed
+    step_time: float  # Delta t of the elliptical potential's step (s)
+    cos_half_fov: float  # cos(phi), phi half the field of view
+    out_of_view_factor: float  # weight of a force from outside the field of view
 
 _EPS = 1e-9  # distances below this have no direction (m)
 _MIN_IN_SQRT = 1e-8  # clamp of (|r|+|r-s|)^2 - |s|^2, as in `socialforce` (m^2)
 _EXP_MIN = -80.0  # exp_neg(x) returns exp(-80) ~ 2e-35 below this
 _LANES = 4  # scratch rows are padded to a multiple of the SIMD width (AVX2: 4 doubles)
 _FAR = 1.0e6  # position of padding entries (m): far from everything, finite
-_PARALLEL_MIN_E = 4  # below this many environments the serial twin is faster (no thread launch)
 
 # fastmath without 'nnan'/'ninf' (the kernel never makes NaN or inf, but must not be allowed to
 # assume so) and without 'reassoc': with it LLVM vectorised the sums differently in a cached and
@@ -120,23 +151,23 @@ def social_force_params(
     step_time: float,
     fov_deg: float = 200.0,
     out_of_view_factor: float = 0.5,
-) -> tuple[float, ...]:
-    """Pack the model's parameters into the flat float tuple the kernels take.
+) -> SocialForceParams:
+    """The model's parameters as the kernels take them.
 
     ``step_time`` (s) is the Delta t in the elliptical potential's step ``s_b = |v_b| Delta t e_b``;
     pass the simulation dt (CrowdNav's choice). ``fov_deg`` is Helbing's 2 phi; 360 turns the
     field-of-view weighting off.
     """
-    return (
-        float(cfg.tau),
-        float(cfg.v0),
-        float(cfg.sigma),
-        float(cfg.u0),
-        float(cfg.r),
-        float(cfg.max_speed_factor),
-        float(step_time),
-        float(math.cos(math.radians(fov_deg) / 2.0)),
-        float(out_of_view_factor),
+    return SocialForceParams(
+        tau=float(cfg.tau),
+        v0=float(cfg.v0),
+        sigma=float(cfg.sigma),
+        u0=float(cfg.u0),
+        r=float(cfg.r),
+        max_speed_factor=float(cfg.max_speed_factor),
+        step_time=float(step_time),
+        cos_half_fov=float(math.cos(math.radians(fov_deg) / 2.0)),
+        out_of_view_factor=float(out_of_view_factor),
     )
 
 
@@ -165,16 +196,24 @@ def exp_neg(x):
 
 
 @nb.njit(cache=True, **_JIT)
-def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel):
+def env_social_force(e, crowd, surroundings, params, dt, out_vel):
     """New velocities of environment ``e``'s humans, written to ``out_vel[e]``.
 
-    Shapes as in ``social_force_velocity``. Serial; safe to call from a ``prange`` over e.
+    Shapes as in ``social_force_velocity``; the bundles come as plain tuples
+    (``hamron.sim.bundle``). Serial; safe to call from a ``prange`` over e.
     The others (active humans) and the circles are first packed into structure-of-arrays rows
     padded to a multiple of the SIMD width, so that the inner loops run branch-free. Padding
     sits 1e6 m away; padding humans also have weight 0, and a padding circle's push (~1e-33
     m/s^2) is below rounding. Walls (few) are looped over directly.
     """
-    tau, v0, sigma, u0, rr, max_factor, step_time, cos_phi, out_w = params
+    crowd = Crowd(*crowd)
+    surroundings = Surroundings(*surroundings)
+    params = SocialForceParams(*params)
+    pos, vel, goal, pref_speed, active = crowd.pos, crowd.vel, crowd.goal, crowd.pref_speed, crowd.active
+    obstacles, segments = surroundings.obstacles, surroundings.segments
+    tau, v0, sigma, u0, rr = params.tau, params.v0, params.sigma, params.u0, params.r
+    max_factor, step_time = params.max_speed_factor, params.step_time
+    cos_phi, out_w = params.cos_half_fov, params.out_of_view_factor
     H = pos.shape[1]
     O = obstacles.shape[1]
     W = segments.shape[1]
@@ -345,44 +384,36 @@ def env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments,
 
 
 @nb.njit(cache=True, **_JIT)
-def _velocity_serial(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel):
-    for e in range(pos.shape[0]):
-        env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)
+def _velocity_serial(crowd, surroundings, params, dt, out_vel):
+    for e in range(out_vel.shape[0]):
+        env_social_force(e, crowd, surroundings, params, dt, out_vel)
 
 
-# No cache=True on the parallel twin: numba's cache can hand back the serial compilation (DESIGN.md).
-@nb.njit(parallel=True, **_JIT)
-def _velocity_parallel(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel):
-    for e in nb.prange(pos.shape[0]):
-        env_social_force(e, pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)
+@nb.njit(cache=True, parallel=True, **_JIT)
+def _velocity_parallel(crowd, surroundings, params, dt, out_vel):
+    for e in nb.prange(out_vel.shape[0]):
+        env_social_force(e, crowd, surroundings, params, dt, out_vel)
+
+
+VELOCITY_TWINS = Twins(_velocity_serial, _velocity_parallel)
 
 
 def social_force_velocity(
-    pos: npt.NDArray[np.float64],  # [E, H, 2] world frame (m)
-    vel: npt.NDArray[np.float64],  # [E, H, 2] current velocity (m/s)
-    goal: npt.NDArray[np.float64],  # [E, H, 2] goal position (m)
-    pref_speed: npt.NDArray[np.float64],  # [E, H] preferred speed (m/s); 0: standing human
-    active: npt.NDArray[np.bool_],  # [E, H] False: ignored, neither moves nor repels
-    obstacles: npt.NDArray[np.float64],  # [E, O, 3] circles (x, y, r); r <= 0 is padding
-    segments: npt.NDArray[np.float64],  # [E, W, 4] walls (x1, y1, x2, y2); zero length is padding
-    params: tuple[float, ...],  # from social_force_params, N_PARAMS floats
+    crowd: Crowd,
+    surroundings: Surroundings,
+    params: SocialForceParams,
     dt: float,  # time step (s)
-    out_vel: npt.NDArray[np.float64],  # [E, H, 2] written: new velocity (0 where inactive)
-    parallel: bool | None = None,  # None: parallel from _PARALLEL_MIN_E environments up
+    out_vel: np.ndarray,  # [E, H, 2] written: new velocity (0 where inactive)
+    parallel: bool | None = None,  # None: by the batch size (hamron.sim.parallel)
 ) -> None:
     """One social-force velocity update for every human of every environment (see module doc).
 
-    Writes ``out_vel``, which may be ``vel`` itself (every velocity is read before it is
+    Writes ``out_vel``, which may be ``crowd.vel`` itself (every velocity is read before it is
     overwritten); the caller then moves positions, ``pos += out_vel * dt``. Arrays are
     float64 (``active`` bool), C-contiguous (another layout or dtype compiles another
-    specialisation); O or W may be 0. Environments run in parallel (numba ``prange``) from
-    ``_PARALLEL_MIN_E`` environments up, serially below (no thread start-up for E = 1);
-    ``parallel`` forces either (serial can be the faster one when other processes keep the
-    cores busy). Both give the same bits.
+    specialisation); O or W may be 0. ``parallel`` forces the serial or the parallel twin
+    (serial can be the faster one when other processes keep the cores busy); both give the
+    same bits.
     """
-    if parallel is None:
-        parallel = pos.shape[0] >= _PARALLEL_MIN_E
-    if parallel:
-        _velocity_parallel(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)
-    else:
-        _velocity_serial(pos, vel, goal, pref_speed, active, obstacles, segments, params, dt, out_vel)
+    kernel = VELOCITY_TWINS.pick(out_vel.shape[0], parallel)
+    kernel(tuple(crowd), tuple(surroundings), tuple(params), dt, out_vel)

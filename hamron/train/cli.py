@@ -11,7 +11,7 @@ from typing import get_args
 
 from hamron.policy.checkpoint import TRAINING_FILE
 from hamron.sim.scenario import NAME_PATTERN
-from hamron.train.config import TrainConfig
+from hamron.train.config import CHANGEABLE_ON_RESUME, ResumeConflict, TrainConfig, resume_config
 
 _SUFFIX = {"": 1, "k": 10**3, "K": 10**3, "m": 10**6, "M": 10**6, "g": 10**9, "G": 10**9}
 
@@ -35,7 +35,11 @@ def check_run_dir(path: str) -> Path:
 def add_train_parser(sub) -> None:
     p = sub.add_parser("train", help="train HAMRON with IPPO (headless, resumable, Rerun recording)")
     p.add_argument("--run", type=check_run_dir, required=True, help="run folder, e.g. runs/NAME")
-    p.add_argument("--resume", action="store_true", help="continue the run in --run from its last checkpoint")
+    p.add_argument(
+        "--resume", action="store_true",
+        help="continue the run in --run from its last checkpoint; of the training settings only --steps,"
+        " --checkpoint-every, --eval-every, --log-every and --threads may change (others must repeat the saved value)",
+    )  # fmt: skip
     p.add_argument("--steps", type=parse_steps, default=None, help="training budget in robot-steps (e.g. 10M)")
     p.add_argument("--rerun-connect", default=None, help="also stream to a running Rerun viewer at this gRPC URL")
     p.add_argument("--rerun-serve", action="store_true", help="serve a Rerun web viewer on 127.0.0.1 and stream to it")
@@ -54,29 +58,56 @@ def add_train_parser(sub) -> None:
     p.set_defaults(func=cmd_train)
 
 
+def flag_of(field: str) -> str:
+    """The ``hamron train`` option of a TrainConfig field."""
+    return "--steps" if field == "total_steps" else "--" + field.replace("_", "-")
+
+
+def option_text(field: str, value: object) -> str:
+    """How the option setting ``field`` to ``value`` is written: '--seed 1', '--no-anneal-lr'."""
+    flag = flag_of(field)
+    if isinstance(value, bool):
+        return flag if value else "--no-" + flag[2:]
+    return f"{flag} {value}"
+
+
 def cmd_train(args) -> int:
-    from hamron.train.ppo import Trainer
-    from hamron.train.recorder import TrainRecorder
+    from hamron.recording.writer import TrainRecorder
+    from hamron.train.ppo import Trainer, read_training_state
 
     run: Path = args.run
     ckpt = run / TRAINING_FILE
-    overrides = {k: getattr(args, k) for k in TrainConfig.model_fields if getattr(args, k, None) is not None}
+    # The options the user gave (every TrainConfig option defaults to None).
+    given = {k: getattr(args, k) for k in TrainConfig.model_fields if getattr(args, k, None) is not None}
+    if args.steps is not None:
+        given["total_steps"] = args.steps
     rec_kwargs = dict(connect=args.rerun_connect, serve_web=args.rerun_serve)
     if args.resume:
         if not ckpt.is_file():
             print(f"hamron train: error: {run} has no {TRAINING_FILE} to resume from", file=sys.stderr)
             return 2
+        # Refuse a changed training setting before anything is opened or started.
+        try:
+            resume_config(TrainConfig.model_validate(read_training_state(run)["train_config"]), given)
+        except ResumeConflict as err:
+            allowed = ", ".join(sorted(flag_of(f) for f in CHANGEABLE_ON_RESUME))
+            print(
+                f"hamron train: error: {option_text(err.field, err.given)} differs from the run's saved value"
+                f" ({option_text(err.field, err.saved)});"
+                f" a resumed run keeps its training settings (it may change {allowed}, --rerun-serve,"
+                f" --rerun-connect and --no-progress)",
+                file=sys.stderr,
+            )
+            return 2
         rec_id = (run / "recording_id").read_text().strip()
         recorder = TrainRecorder(run / "train.rrd", rec_id, resume=True, **rec_kwargs)
-        trainer = Trainer.from_checkpoint(run, total_steps=args.steps, recorder=recorder)
+        trainer = Trainer.from_checkpoint(run, changes=given, recorder=recorder)
         print(f"resuming {run} at step {trainer.global_step:,} (update {trainer.update})")
     else:
         if ckpt.exists():
             print(f"hamron train: error: {run} already holds a run; pass --resume or choose another --run", file=sys.stderr)
             return 2
-        if args.steps is not None:
-            overrides["total_steps"] = args.steps
-        cfg = TrainConfig.model_validate(overrides)
+        cfg = TrainConfig.model_validate(given)
         run.mkdir(parents=True, exist_ok=True)
         rec_id = f"hamron-train-{uuid.uuid4().hex[:12]}"
         (run / "recording_id").write_text(rec_id + "\n")
@@ -114,9 +145,9 @@ def cmd_export(args) -> int:
     from hamron.evaluate import evaluate
     from hamron.files import atomic_write_text
     from hamron.policy.checkpoint import POLICY_FILE, load_checkpoint_policy, read_checkpoint, save_checkpoint
+    from hamron.recording.reader import summarize_recording
     from hamron.sim.metrics import metrics_to_json
     from hamron.sim.scenario import Scenario
-    from hamron.train.recorder import summarize_recording
 
     data = read_checkpoint(args.run / TRAINING_FILE)
     out: Path = args.out

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    scenario: str = Field("paper_default", description="Scenario name (scenarios/NAME.json) or JSON file.")
+    scenario: str = Field("paper_default", description="Scenario name (shipped, or scenarios/NAME.json in the current folder) or JSON file.")
     robots: int | None = Field(3, ge=1, description="Robots per environment (None: the scenario's).")
     total_steps: int = Field(10_000_000, ge=1, description="Training budget in robot-steps (agent transitions).")
     seed: int = Field(0, description="Seed of the environments, the network initialisation and sampling.")
@@ -18,7 +18,7 @@ class TrainConfig(BaseModel):
     threads: int = Field(1, ge=1, description="Torch CPU threads (1 avoids slow small ops on a busy machine).")
 
     num_envs: int = Field(
-        64, ge=1, description="Parallel environments E; agents per rollout step = E x robots (64: inference in batches twice as large, 1.1-1.4x faster rollouts than 32)."
+        64, ge=1, description="Parallel environments E; agents per rollout step = E x robots (64: inference in batches twice as large as with 32, so faster rollouts; docs/training.md, Speed)."
     )
     rollout_steps: int = Field(32, ge=2, description="Steps T collected per environment between updates (E x T x robots samples per update).")
     chunk_len: int = Field(16, ge=1, description="Length of the GRU sequences the update trains on (divides T).")
@@ -28,7 +28,7 @@ class TrainConfig(BaseModel):
     )
     num_minibatches: int = Field(6, ge=1, description="Minibatches per epoch (6 x 2 epochs: as many gradient steps per sample as 4 x 3).")
     update_epochs: int = Field(
-        2, ge=1, description="Passes over each rollout (2, with 6 minibatches, made training 1.3x faster than 3 with 4; 2 with 4 learned far slower)."
+        2, ge=1, description="Passes over each rollout (2 with 6 minibatches trains faster than 3 with 4, and about as well; 2 with 4 learned far slower; docs/training.md)."
     )
 
     learning_rate: float = Field(8e-4, gt=0, description="Adam learning rate (initial, when annealed).")
@@ -47,9 +47,36 @@ class TrainConfig(BaseModel):
     norm_adv: bool = Field(True, description="Normalise advantages per minibatch.")
     reward_scale: float = Field(1.0, gt=0, description="Rewards are multiplied by this before learning.")
     precision: Literal["float32", "bfloat16"] = Field(
-        "bfloat16", description="Autocast dtype of the update's forward pass on the CPU (bfloat16 is ~2x faster with AMX)."
+        "bfloat16", description="Autocast dtype of the update's forward pass on the CPU (bfloat16 is faster on CPUs with AMX; docs/training.md, Speed)."
     )
 
     checkpoint_every: int = Field(10, ge=1, description="Save a checkpoint every N updates (a kill -9 loses at most this).")
     eval_every: int = Field(25, ge=1, description="Draw one evaluation episode in the recording every N updates.")
     log_every: int = Field(1, ge=1, description="Log scalars every N updates.")
+
+
+# The settings a resumed run may change: when it stops, saves and records, and how many threads
+# it runs on. None of them changes what one update computes from the checkpoint (the step budget
+# does re-time the learning-rate annealing, as a longer run would; another thread count gives
+# other rounding, so the run is no longer bit-identical to an uninterrupted one).
+CHANGEABLE_ON_RESUME = frozenset({"total_steps", "checkpoint_every", "eval_every", "log_every", "threads"})
+
+
+class ResumeConflict(ValueError):
+    """A setting given on resume differs from the one the run was trained with."""
+
+    def __init__(self, field: str, saved: object, given: object):
+        super().__init__(f"{field}: the run was trained with {saved!r}, not {given!r}")
+        self.field, self.saved, self.given = field, saved, given
+
+
+def resume_config(saved: TrainConfig, given: dict[str, object]) -> TrainConfig:
+    """The configuration a resumed run continues with: ``saved`` with the fields of
+    :data:`CHANGEABLE_ON_RESUME` in ``given`` applied. Any other field of ``given`` must repeat
+    its saved value (after validation, so ``--learning-rate 0.0008`` repeats ``8e-4``), or
+    :class:`ResumeConflict` is raised for the first that does not."""
+    merged = TrainConfig.model_validate(saved.model_dump() | given)
+    for name in given:
+        if name not in CHANGEABLE_ON_RESUME and getattr(merged, name) != getattr(saved, name):
+            raise ResumeConflict(name, getattr(saved, name), getattr(merged, name))
+    return merged

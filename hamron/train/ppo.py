@@ -1,8 +1,8 @@
 """Independent PPO with one shared recurrent policy (IPPO, parameter sharing).
 
 Every robot of every environment is one sample of the batch: the flat agent axis is
-B = E x R. Each robot's critic sees only its own observation; rewards are its own. The rollout
-buffers are allocated once as ``[T, B, ...]``; the GRU state is carried across steps and zeroed
+B = E x R. Each robot's critic sees only its own observation; rewards are its own. A rollout's
+buffers are ``[T, B, ...]``; the GRU state is carried across steps and zeroed
 where an agent was reset; for the update the rollout is cut into chunks of ``chunk_len`` steps,
 each starting from the hidden state the rollout had there.
 
@@ -37,8 +37,8 @@ from hamron.sim.metrics import EpisodeLog
 from hamron.sim.observation import STATE_DIM, Observation, S
 from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.simulator import REWARD_TERMS
-from hamron.sim.state import TIMEOUT, State
-from hamron.train.config import TrainConfig
+from hamron.sim.state import TIMEOUT
+from hamron.train.config import TrainConfig, resume_config
 
 
 def resolve_device(name: str) -> torch.device:
@@ -70,6 +70,62 @@ def masked_mean(x: torch.Tensor, w: torch.Tensor, wsum: torch.Tensor) -> torch.T
     return (x * w).sum() / wsum
 
 
+def ppo_loss(
+    new_logp: torch.Tensor,
+    old_logp: torch.Tensor,
+    advantages: torch.Tensor,
+    new_values: torch.Tensor,
+    old_values: torch.Tensor,
+    returns: torch.Tensor,
+    entropy: torch.Tensor,
+    weights: torch.Tensor,
+    *,
+    clip_coef: float,
+    vf_coef: float,
+    ent_coef: float,
+    norm_adv: bool = True,
+    clip_vloss: bool = False,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The clipped PPO objective of one minibatch, every term a ``weights``-weighted mean.
+
+    All inputs have one shape (the samples, e.g. ``[L, n]``): the log-probabilities of the taken
+    actions under the current and the rollout's policy, the rollout's advantages, the current
+    and the rollout's values, the returns, the current policy's entropy, and the sample weights
+    (1 for an agent in the world, 0 for padding). ``norm_adv`` standardises the advantages
+    (weighted); ``clip_vloss`` clips the new value to within ``clip_coef`` of the rollout's.
+
+    Returns ``(loss, stats)``: ``loss = policy_loss - ent_coef * entropy + vf_coef *
+    value_loss``, and the detached scalars ``policy_loss``, ``value_loss``, ``entropy``,
+    ``approx_kl`` (the ``(r - 1) - log r`` estimator) and ``clipfrac`` (share of samples whose
+    ratio left ``[1 - clip_coef, 1 + clip_coef]``).
+    """
+    wmean = functools.partial(masked_mean, w=weights, wsum=weights.sum().clamp_min(1.0))
+    logratio = new_logp - old_logp
+    ratio = logratio.exp()
+    a = advantages
+    if norm_adv:
+        mu = wmean(a)
+        sd = torch.sqrt(wmean((a - mu) ** 2)).clamp_min(1e-8)
+        a = (a - mu) / sd
+    pg_loss = wmean(torch.max(-a * ratio, -a * ratio.clamp(1 - clip_coef, 1 + clip_coef)))
+    if clip_vloss:
+        v_clip = old_values + (new_values - old_values).clamp(-clip_coef, clip_coef)
+        v_loss = 0.5 * wmean(torch.max((new_values - returns) ** 2, (v_clip - returns) ** 2))
+    else:
+        v_loss = 0.5 * wmean((new_values - returns) ** 2)
+    ent = wmean(entropy)
+    loss = pg_loss - ent_coef * ent + vf_coef * v_loss
+    with torch.no_grad():
+        stats = {
+            "policy_loss": pg_loss.detach(),
+            "value_loss": v_loss.detach(),
+            "entropy": ent.detach(),
+            "approx_kl": wmean((ratio - 1) - logratio),
+            "clipfrac": wmean(((ratio - 1).abs() > clip_coef).float()),
+        }
+    return loss, stats
+
+
 def clip_to_speed(action: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """Clip (vx, vy) to norm <= the robot's preferred speed (state column pref_speed)."""
     vmax = state[..., S["pref_speed"]]
@@ -78,8 +134,8 @@ def clip_to_speed(action: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 @dataclass
-class Rollout:
-    """Buffers of one rollout, ``[T, B, ...]`` on the training device."""
+class Buffers:
+    """Per-step buffers of one rollout, ``[T, B, ...]`` on the training device."""
 
     lidar: torch.Tensor
     state: torch.Tensor
@@ -95,13 +151,23 @@ class Rollout:
     dones: torch.Tensor
 
     @classmethod
-    def allocate(cls, T: int, B: int, n_rays: int, N: int, F: int, state_dim: int, device) -> Rollout:
+    def allocate(cls, T: int, B: int, n_rays: int, N: int, F: int, state_dim: int, device) -> Buffers:
         z = lambda *s, dt=torch.float32: torch.zeros(*s, dtype=dt, device=device)  # noqa: E731
         return cls(
             lidar=z(T, B, n_rays), state=z(T, B, state_dim), nodes=z(T, B, N, F), mask=z(T, B, N, dt=torch.bool),
             valid=z(T, B), starts=z(T, B, dt=torch.bool), noise=z(T, B, N, 2), actions=z(T, B, 2),
             logprobs=z(T, B), values=z(T, B), rewards=z(T, B), dones=z(T, B),
         )  # fmt: skip
+
+
+@dataclass
+class Rollout:
+    """What :meth:`Trainer.collect` gathered and :meth:`Trainer.learn` trains on."""
+
+    buffers: Buffers
+    chunk_h: torch.Tensor  # [T / L, B, H] GRU state at the start of each chunk of L steps
+    next_value: torch.Tensor  # [B] V(observation after the last step), the GAE bootstrap
+    stats: dict[str, float]  # reward terms and episode metrics of the rollout (recording names)
 
 
 def obs_tensors(obs: Observation, device) -> tuple[torch.Tensor, ...]:
@@ -122,7 +188,7 @@ class Trainer:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         # The simulator's kernels share the cores with torch: oversubscribed OpenMP threads
-        # spin against each other (DESIGN.md), so numba gets the same thread budget. Numba
+        # spin against each other (docs/design.md), so numba gets the same thread budget. Numba
         # first: launching its OpenMP layer resets the process-wide OpenMP thread count, which
         # would undo torch's setting when torch's pool already exists.
         numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
@@ -150,8 +216,6 @@ class Trainer:
         self.update = 0
         self.recorder = recorder
         self.stop_requested = False
-        sim = self.env.sim
-        self.buf = Rollout.allocate(cfg.rollout_steps, self.B, len(sim.ray_angles), sim.N, sim.node_dim, STATE_DIM, self.device)
         # Carried across rollouts (and saved in checkpoints):
         self.obs = self.env.reset()
         if cfg.stagger_episodes:
@@ -163,8 +227,10 @@ class Trainer:
 
     # ----------------------------------------------------------------------- rollout
     @torch.no_grad()
-    def collect(self) -> dict[str, float]:
-        cfg, buf, dev = self.cfg, self.buf, self.device
+    def collect(self) -> Rollout:
+        """Step the environments ``rollout_steps`` times with the current policy."""
+        cfg, dev, sim = self.cfg, self.device, self.env.sim
+        buf = Buffers.allocate(cfg.rollout_steps, self.B, len(sim.ray_angles), sim.N, sim.node_dim, STATE_DIM, dev)
         log = EpisodeLog(dt=self.scenario.sim.dt)
         returns: list[float] = []
         term_sums = {k: 0.0 for k in REWARD_TERMS}
@@ -206,10 +272,8 @@ class Trainer:
             log.add_info(info, where=full)
             for k in REWARD_TERMS:
                 term_sums[k] += float(info[k].sum())
-        self.chunk_h = torch.stack(chunk_h)  # [T / L, B, H]
         lidar, state, nodes, mask, _ = obs_tensors(self.obs, dev)
         out = self.net(lidar, state, nodes, mask, self.hidden, deterministic_mask=True)
-        self.next_value = out.value
         self.global_step += self.batch_steps
         stats = {f"{k}": v / self.batch_steps for k, v in term_sums.items()}
         if len(log):
@@ -221,7 +285,7 @@ class Trainer:
                 "charts/collision_obstacle_rate": m["collision_obstacle"].mean, "charts/collision_wall_rate": m["collision_wall"].mean,
                 "charts/episodic_return": float(np.mean(returns)), "charts/episodes": float(len(log)),
             })  # fmt: skip
-        return stats
+        return Rollout(buffers=buf, chunk_h=torch.stack(chunk_h), next_value=out.value, stats=stats)
 
     def _final_values(self, info: dict, h_next: torch.Tensor, trunc: np.ndarray) -> torch.Tensor:
         """V(final observation) for truncated agents (others 0), with their pre-reset hidden state."""
@@ -235,20 +299,21 @@ class Trainer:
         return v * torch.as_tensor(trunc, dtype=torch.float32, device=self.device)
 
     # ------------------------------------------------------------------------ update
-    def learn(self) -> dict[str, float]:
-        cfg, buf = self.cfg, self.buf
+    def learn(self, rollout: Rollout) -> dict[str, float]:
+        """The PPO update on ``rollout`` (epochs x minibatches of GRU sequences)."""
+        cfg, buf = self.cfg, rollout.buffers
         if cfg.anneal_lr:
             frac = 1.0 - self.update / self.num_updates
             for g in self.opt.param_groups:
                 g["lr"] = frac * cfg.learning_rate
-        adv, ret = gae(buf.rewards, buf.values, buf.dones, self.next_value, cfg.gamma, cfg.gae_lambda)
+        adv, ret = gae(buf.rewards, buf.values, buf.dones, rollout.next_value, cfg.gamma, cfg.gae_lambda)
         T, L, B = cfg.rollout_steps, cfg.chunk_len, self.B
         C = T // L
         # Sequences: chunk c of agent b -> index c * B + b; tensors [L, C*B, ...].
         seq = lambda x: x.reshape(C, L, B, *x.shape[2:]).transpose(0, 1).reshape(L, C * B, *x.shape[2:])  # noqa: E731
         data = {f.name: seq(getattr(buf, f.name)) for f in fields(buf)}
         data["adv"], data["ret"] = seq(adv), seq(ret)
-        h0 = self.chunk_h.reshape(C * B, -1)
+        h0 = rollout.chunk_h.reshape(C * B, -1)
         n_seq = C * B
         mb = max(1, n_seq // cfg.num_minibatches)
         autocast = (
@@ -270,36 +335,18 @@ class Trainer:
                     )  # fmt: skip
                 mean, log_std, value = out.mean.float(), out.log_std.float(), out.value.float()
                 dist = torch.distributions.Normal(mean, log_std.exp())
-                newlogp = dist.log_prob(d["actions"]).sum(-1)
-                entropy = dist.entropy().sum(-1)
-                wmean = functools.partial(masked_mean, w=d["valid"], wsum=d["valid"].sum().clamp_min(1.0))
-                logratio = newlogp - d["logprobs"]
-                ratio = logratio.exp()
-                a = d["adv"]
-                if cfg.norm_adv:
-                    mu = wmean(a)
-                    sd = torch.sqrt(wmean((a - mu) ** 2)).clamp_min(1e-8)
-                    a = (a - mu) / sd
-                pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef))
-                pg_loss = wmean(pg)
-                if cfg.clip_vloss:
-                    v_clip = d["values"] + (value - d["values"]).clamp(-cfg.clip_coef, cfg.clip_coef)
-                    v_loss = 0.5 * wmean(torch.max((value - d["ret"]) ** 2, (v_clip - d["ret"]) ** 2))
-                else:
-                    v_loss = 0.5 * wmean((value - d["ret"]) ** 2)
-                ent = wmean(entropy)
-                loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
+                loss, terms = ppo_loss(
+                    dist.log_prob(d["actions"]).sum(-1), d["logprobs"], d["adv"], value, d["values"], d["ret"],
+                    dist.entropy().sum(-1), d["valid"], clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef,
+                    ent_coef=cfg.ent_coef, norm_adv=cfg.norm_adv, clip_vloss=cfg.clip_vloss,
+                )  # fmt: skip
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)  # before clipping
                 self.opt.step()
-                with torch.no_grad():
-                    stats["policy_loss"].append(pg_loss.item())
-                    stats["value_loss"].append(v_loss.item())
-                    stats["entropy"].append(ent.item())
-                    stats["approx_kl"].append(wmean((ratio - 1) - logratio).item())
-                    stats["clipfrac"].append(wmean(((ratio - 1).abs() > cfg.clip_coef).float()).item())
-                    stats["grad_norm"].append(grad_norm.item())
+                for k, v in terms.items():
+                    stats[k].append(v.item())
+                stats["grad_norm"].append(grad_norm.item())
             if cfg.target_kl is not None and np.mean(stats["approx_kl"][-cfg.num_minibatches :]) > cfg.target_kl:
                 break
         self.update += 1
@@ -328,8 +375,8 @@ class Trainer:
         try:
             while self.update < self.num_updates and not self.stop_requested:
                 t0 = time.perf_counter()
-                stats = self.collect()
-                stats.update(self.learn())
+                rollout = self.collect()
+                stats = {**rollout.stats, **self.learn(rollout)}
                 dt = time.perf_counter() - t0
                 self.wall_time += dt
                 stats["charts/SPS"] = self.batch_steps / dt
@@ -363,7 +410,7 @@ class Trainer:
 
     def record_evaluation(self, seed: int = 12345) -> None:
         """One deterministic evaluation episode, drawn into the recording."""
-        from hamron.train.recorder import WorldFrame
+        from hamron.recording.world import WorldFrame
 
         env = VectorEnv(self.scenario, num_envs=1, seed=seed, end_mode="remove")
         obs = env.reset()
@@ -389,14 +436,13 @@ class Trainer:
         }
         if full:
             p["optimizer"] = self.opt.state_dict()
+            p["env"] = self.env.state_dict()
             p["rng"] = {
-                "env": self.env.rng.bit_generator.state,
                 "shuffle": self.shuffle_rng.bit_generator.state,
                 "sample": self.sample_gen.get_state(),
                 "torch": torch.get_rng_state(),
             }
             p["carry"] = {
-                "env_state": {f.name: getattr(self.env.state, f.name) for f in fields(State)},
                 "obs": {f.name: getattr(self.obs, f.name) for f in fields(Observation)},
                 "hidden": self.hidden.cpu(),
                 "next_start": self.next_start.cpu(),
@@ -420,26 +466,37 @@ class Trainer:
         prog = data["progress"]
         self.global_step, self.update, self.wall_time = prog["global_step"], prog["update"], prog.get("wall_time", 0.0)
         rng = data["rng"]
-        self.env.rng.bit_generator.state = rng["env"]
+        self.env.load_state_dict(data["env"] if "env" in data else _env_state_of_old_checkpoint(data))
         self.shuffle_rng.bit_generator.state = rng["shuffle"]
         self.sample_gen.set_state(rng["sample"])
         torch.set_rng_state(rng["torch"])
         carry = data["carry"]
-        self.env.state = State(**carry["env_state"])
         self.obs = Observation(**carry["obs"])
         self.hidden = carry["hidden"].to(self.device)
         self.next_start = carry["next_start"].to(self.device)
         self.ep_return = carry["ep_return"]
 
     @classmethod
-    def from_checkpoint(cls, run_dir: Path, total_steps: int | None = None, recorder=None) -> Trainer:
-        data = read_checkpoint(Path(run_dir) / TRAINING_FILE)
-        if "optimizer" not in data:
-            raise ValueError(f"{run_dir}: the checkpoint is a policy export, not a training state; cannot resume")
-        cfg = TrainConfig.model_validate(data["train_config"])
-        if total_steps is not None:
-            cfg = cfg.model_copy(update={"total_steps": total_steps})
+    def from_checkpoint(cls, run_dir: Path, changes: dict[str, Any] | None = None, recorder=None) -> Trainer:
+        """Continue the run in ``run_dir`` from its training checkpoint. ``changes``: settings to
+        change (see :func:`~hamron.train.config.resume_config`; others must repeat the saved ones)."""
+        data = read_training_state(run_dir)
+        cfg = resume_config(TrainConfig.model_validate(data["train_config"]), changes or {})
         scenario = Scenario.model_validate(data["scenario"])
         trainer = cls(cfg, run_dir, scenario=scenario, net_config=HamronNetConfig.model_validate(data["net_config"]), recorder=recorder)
         trainer.restore(data)
         return trainer
+
+
+def read_training_state(run_dir: Path) -> dict[str, Any]:
+    """The full training checkpoint of ``run_dir`` (ValueError for a policy export)."""
+    data = read_checkpoint(Path(run_dir) / TRAINING_FILE)
+    if "optimizer" not in data:
+        raise ValueError(f"{run_dir}: the checkpoint is a policy export, not a training state; cannot resume")
+    return data
+
+
+def _env_state_of_old_checkpoint(data: dict[str, Any]) -> dict[str, Any]:
+    """The ``VectorEnv.state_dict()`` of a checkpoint written before the environment saved its
+    own state (its simulator state sat in ``carry.env_state``, its RNG in ``rng.env``)."""
+    return {"state": data["carry"]["env_state"], "rng": data["rng"]["env"]}

@@ -1,18 +1,22 @@
-"""Fixtures for the sandbox tests: free ports, a scenarios folder in tmp_path (holding copies of
-the shipped scenarios), a tiny untrained HAMRON checkpoint, and the app under TestClient."""
+"""Fixtures for the sandbox tests: a workspace in tmp_path (its scenarios/ and checkpoints/
+folders), a tiny untrained HAMRON checkpoint, and the app under TestClient.
+
+The shipped scenarios are always listed beside the workspace's; the shipped checkpoints are
+hidden unless a test asks for them (``make_client(..., shipped_checkpoints=True)``), so that a
+test's default policy is the fallback (ORCA) or its own tiny checkpoint."""
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from hamron import shipped
 from hamron.ports import free_port
-from hamron.sim.scenario import SCENARIO_DIR, Scenario
+from hamron.sim.scenario import Scenario
 
-SHIPPED = frozenset(p.stem for p in SCENARIO_DIR.glob("*.json"))
+SHIPPED = frozenset(shipped.scenario_names())
 
 
 def small_scenario(name: str = "small", robots: int = 3, humans: int = 4) -> Scenario:
@@ -70,42 +74,43 @@ def _calibrate_keep(net, scenario: Scenario) -> None:
 
 
 @pytest.fixture
-def scenario_dir(tmp_path: Path) -> Path:
-    d = tmp_path / "scenarios"
+def workspace(tmp_path: Path) -> Path:
+    """The sandbox's workspace folder (empty at first)."""
+    d = tmp_path / "workspace"
     d.mkdir()
-    for name in SHIPPED:
-        shutil.copy(SCENARIO_DIR / f"{name}.json", d / f"{name}.json")
     return d
 
 
 @pytest.fixture
-def checkpoint_dir(tmp_path: Path) -> Path:
-    d = tmp_path / "checkpoints"
+def scenario_dir(workspace: Path) -> Path:
+    """The workspace's scenarios/ folder, where the sandbox saves."""
+    d = workspace / "scenarios"
+    d.mkdir()
+    return d
+
+
+@pytest.fixture
+def checkpoint_dir(workspace: Path) -> Path:
+    """The workspace's checkpoints/ folder, holding one tiny untrained HAMRON checkpoint."""
+    d = workspace / "checkpoints"
     make_checkpoint(d / "hamron_tiny", small_scenario())
     return d
 
 
 @pytest.fixture
-def empty_checkpoints(tmp_path: Path) -> Path:
-    d = tmp_path / "no_checkpoints"
-    d.mkdir()
-    return d
-
-
-@pytest.fixture
-def make_client(scenario_dir, empty_checkpoints, tmp_path):
-    """Build the app in-process (lifespan on, viser on a free port, no tick thread)."""
+def make_client(workspace, scenario_dir, monkeypatch):
+    """Build the app in-process over the test's workspace (lifespan on, viser on a free port,
+    no tick thread)."""
     from fastapi.testclient import TestClient
     from hamron_app.server import create_app
 
     clients = []
 
-    def make(scenario="paper_default", checkpoints=None, **kw):
+    def make(scenario="paper_default", shipped_checkpoints=False, **kw):
         kw.setdefault("tick", False)
-        app = create_app(
-            scenario, viser_port=free_port(), scenario_dir=scenario_dir,
-            checkpoint_dir=checkpoints or empty_checkpoints, runs_dir=tmp_path / "runs", shipped=SHIPPED, **kw,
-        )  # fmt: skip
+        if not shipped_checkpoints:
+            monkeypatch.setattr(shipped, "checkpoint_names", lambda: ())
+        app = create_app(scenario, viser_port=free_port(), workspace=workspace, **kw)
         c = TestClient(app)
         c.__enter__()
         clients.append(c)

@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from hamron.sim.scenario import Scenario, load_scenario
+from hamron import shipped
+from hamron.sim.scenario import Scenario, load_scenario, save_scenario
 
 from .conftest import SHIPPED, free_spot, small_scenario
 
@@ -28,15 +29,39 @@ def test_pages_and_openapi(make_client):
     assert info["viser_url"].startswith("http://127.0.0.1:") and info["scenario"] == "paper_default"
 
 
+def test_openapi_documents_the_response_shapes(make_client):
+    c = make_client()
+    api = c.get("/openapi.json").json()
+    schemas = api["components"]["schemas"]
+
+    def response_ref(path: str, method: str = "get") -> str:
+        content = api["paths"][path][method]["responses"]["200"]["content"]["application/json"]["schema"]
+        return content.get("$ref", content.get("items", {}).get("$ref", "")).rsplit("/", 1)[-1]
+
+    assert response_ref("/api/state") == "WorldState"
+    assert set(schemas["WorldState"]["properties"]) == set(c.get("/api/state").json())
+    assert {"robots", "humans", "obstacles", "walls", "metrics", "playing", "seed"} <= set(schemas["WorldState"]["properties"])
+    assert {"position", "velocity", "goal", "status", "policy", "learned"} <= set(schemas["RobotState"]["properties"])
+    assert {"t", "episode_over", "tick_rate", "total", "episode_intrusion_ratio"} <= set(schemas["LiveMetrics"]["properties"])
+    assert "percent" in schemas["Totals"]["properties"]["intrusion_ratio"]["description"].lower()
+    for path, model in [("/api/info", "Info"), ("/api/scenarios", "ScenarioEntry"), ("/api/checkpoints", "CheckpointEntry"),
+                        ("/api/recordings", "RecordingEntry"), ("/api/policies", "Policies")]:  # fmt: skip
+        assert response_ref(path) == model, path
+    for path, model in [("/api/sim/play", "WorldState"), ("/api/sim/step", "Stepped"), ("/api/policy", "PolicySet")]:
+        assert response_ref(path, "post") == model, path
+
+
 def test_list_and_get_scenarios(make_client, scenario_dir):
+    save_scenario(small_scenario("mine"), scenario_dir)
     c = make_client()
     listed = {s["name"]: s for s in c.get("/api/scenarios").json()}
-    assert set(listed) == SHIPPED
-    assert all(s["shipped"] and s["valid"] for s in listed.values())
+    assert set(listed) == SHIPPED | {"mine"}
+    assert all(s["shipped"] == (n != "mine") and s["valid"] for n, s in listed.items())
     assert listed["paper_default"]["robots"] == 3 and listed["paper_default"]["obstacles"] == 15
     r = c.get("/api/scenarios/doorway")
     assert r.status_code == 200
-    assert Scenario.model_validate(r.json()) == load_scenario("doorway", scenario_dir)
+    assert Scenario.model_validate(r.json()) == load_scenario("doorway")
+    assert Scenario.model_validate(c.get("/api/scenarios/mine").json()) == small_scenario("mine")
     assert c.get("/api/scenarios/nope").status_code == 404
 
 
@@ -120,22 +145,22 @@ def test_paths_that_leave_the_folder_never_reach_a_file(make_client, scenario_di
     assert sorted(p.name for p in scenario_dir.parent.parent.rglob("*")) == before
 
 
-def test_shipped_scenarios_need_confirmation(make_client, scenario_dir):
+def test_shipped_scenarios_are_read_only(make_client, scenario_dir):
     c = make_client()
-    path = scenario_dir / "paper_default.json"
+    path = shipped.scenario_dir() / "paper_default.json"
     before = path.read_bytes()
     body = c.get("/api/scenarios/paper_default").json()
     body["description"] = "changed"
-    r = c.put("/api/scenarios/paper_default", json=body)
-    assert r.status_code == 409 and "overwrite=true" in r.json()["detail"]
+    for query in ("", "?overwrite=true", "?force=true"):
+        r = c.put(f"/api/scenarios/paper_default{query}", json=body)
+        assert r.status_code == 409 and "read-only" in r.json()["detail"], r.text
+        assert c.delete(f"/api/scenarios/paper_default{query}").status_code == 409
     assert path.read_bytes() == before
-    assert c.delete("/api/scenarios/paper_default").status_code == 409
-    assert path.exists()
-    r = c.put("/api/scenarios/paper_default?overwrite=true", json=body)
-    assert r.status_code == 200
-    assert json.loads(path.read_text())["description"] == "changed"
-    assert c.delete("/api/scenarios/paper_default?force=true").status_code == 200
-    assert not path.exists()
+    assert list(scenario_dir.iterdir()) == []  # no copy written to the workspace either
+    # A copy under a new name is the user's own.
+    body["name"] = "my_paper"
+    assert c.put("/api/scenarios/my_paper", json=body).status_code == 201
+    assert json.loads((scenario_dir / "my_paper.json").read_text())["description"] == "changed"
 
 
 def test_delete_user_scenario_and_unknown(make_client, scenario_dir):
@@ -146,23 +171,33 @@ def test_delete_user_scenario_and_unknown(make_client, scenario_dir):
     assert c.delete("/api/scenarios/tmp1").status_code == 404
 
 
-def test_checkpoints_recordings_policies(make_client, checkpoint_dir, tmp_path):
-    rec = tmp_path / "runs" / "r1" / "train.rrd"
+def test_checkpoints_recordings_policies(make_client, checkpoint_dir, workspace):
+    rec = workspace / "runs" / "r1" / "train.rrd"
     rec.parent.mkdir(parents=True)
     rec.write_bytes(b"x" * 10)
-    c = make_client("paper_default", checkpoints=checkpoint_dir, policy="orca")
+    c = make_client("paper_default", policy="orca")
     cks = c.get("/api/checkpoints").json()
     assert [k["name"] for k in cks] == ["hamron_tiny"] and cks[0]["path"].endswith("hamron_tiny/policy.pt")
+    assert not cks[0]["shipped"]
     assert [r["name"] for r in c.get("/api/recordings").json()] == ["runs/r1/train.rrd"]
     pol = c.get("/api/policies").json()
     assert pol["policies"] == ["straight", "social_force", "orca", "hamron_tiny"] and pol["best"] == "hamron_tiny"
 
 
-def test_default_policy_is_the_hamron_checkpoint_else_orca(make_client, checkpoint_dir):
+def test_shipped_checkpoints_are_listed_beside_the_workspaces(make_client, checkpoint_dir):
+    c = make_client("paper_default", policy="orca", shipped_checkpoints=True)
+    cks = {k["name"]: k["shipped"] for k in c.get("/api/checkpoints").json()}
+    assert cks == {**dict.fromkeys(shipped.checkpoint_names(), True), "hamron_tiny": False}
+    assert c.get("/api/policies").json()["best"] == "hamron_tiny"  # the newest hamron* checkpoint
+
+
+def test_default_policy_without_checkpoints_is_orca(make_client):
     c = make_client("paper_default")
     assert {r["policy"] for r in c.get("/api/state").json()["robots"]} == {"orca"}
-    c2 = make_client("paper_default", checkpoints=checkpoint_dir)
-    robots = c2.get("/api/state").json()["robots"]
+
+
+def test_default_policy_is_the_hamron_checkpoint(make_client, checkpoint_dir):
+    robots = make_client("paper_default").get("/api/state").json()["robots"]
     assert {r["policy"] for r in robots} == {"hamron_tiny"} and all(r["learned"] for r in robots)
 
 
@@ -198,7 +233,12 @@ def test_episode_runs_to_its_end_and_stops_on_the_final_frame(make_client):
     # Finished robots are frozen where they finished, with a status; the state is not reset.
     assert m["t"] == r["stepped"] and m["running"] == 0
     assert all(rb["status"] != "running" and not rb["active"] for rb in r["robots"]) or m["t"] == 100
-    assert m["total"]["robot_episodes"] == 3 and m["total"]["episodes"] == 1
+    total = m["total"]
+    assert total["robot_episodes"] == 3 and total["episodes"] == 1
+    statuses = [rb["status"] for rb in r["robots"]]
+    assert total["successes"] == statuses.count("arrived") == m["arrived"]
+    assert total["timeouts"] == statuses.count("timeout") == m["timed_out"]
+    assert total["collisions"] == sum(st.startswith("collided") for st in statuses) == m["collided"]
     assert c.post("/api/sim/step").json()["stepped"] == 0
     # Play starts the next episode.
     c.post("/api/sim/play")
@@ -207,7 +247,7 @@ def test_episode_runs_to_its_end_and_stops_on_the_final_frame(make_client):
 
 
 def test_policy_route(make_client, checkpoint_dir):
-    c = make_client(checkpoints=checkpoint_dir, policy="orca")
+    c = make_client(policy="orca")
     r = c.post("/api/policy", json={"robot": "all", "policy": "social_force"})
     assert r.status_code == 200 and r.json()["policies"] == ["social_force"] * 3
     r = c.post("/api/policy", json={"robot": 1, "policy": "hamron_tiny"})

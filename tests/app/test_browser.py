@@ -16,21 +16,20 @@ import numpy as np
 import pytest
 from hamron_app.shots import CHROMIUM, CHROMIUM_ARGS
 
-from .conftest import SHIPPED, free_port
+from .conftest import free_port
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 CONNECT_TIMEOUT_MS = 90_000
 
 
 @pytest.fixture
-def live_server(scenario_dir, empty_checkpoints, tmp_path):
+def live_server(workspace):
     """The real app under uvicorn in a thread, on free ports, tick thread on."""
     import uvicorn
     from hamron_app.server import create_app
 
     app = create_app(
-        "paper_default", policy="orca", viser_port=free_port(), scenario_dir=scenario_dir,
-        checkpoint_dir=empty_checkpoints, runs_dir=tmp_path / "runs", shipped=SHIPPED,
+        "paper_default", policy="orca", viser_port=free_port(), workspace=workspace,
     )  # fmt: skip
     port = free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))

@@ -39,11 +39,8 @@ def test_unknown_scenario_exits_with_a_message(tmp_path):
 
 def test_serve_prints_urls_serves_and_stops(tmp_path):
     port, vport = free_port(), free_port()
-    empty = tmp_path / "ck"
-    empty.mkdir()
-    proc = subprocess.Popen(
-        [sys.executable, "-u", "-m", "hamron_app", "serve", "--port", str(port), "--viser-port", str(vport),
-         "--checkpoint-dir", str(empty)],
+    proc = subprocess.Popen(  # from a folder outside the source tree: the default workspace is empty
+        [sys.executable, "-u", "-m", "hamron_app", "serve", "--port", str(port), "--viser-port", str(vport)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
         env=os.environ | {"PYTHONUNBUFFERED": "1"},
     )  # fmt: skip
@@ -57,7 +54,8 @@ def test_serve_prints_urls_serves_and_stops(tmp_path):
             lines.append(line)
         text = "".join(lines)
         assert f"http://127.0.0.1:{port}/" in text and f"http://127.0.0.1:{vport}" in text, text
-        assert "paper_default" in text and "orca" in text  # no checkpoint: ORCA
+        assert "paper_default" in text and "hamron_paper_default_3r" in text  # the shipped checkpoint
+        assert f"workspace:            {tmp_path}" in text
         api = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10)
         s = api.get("/api/state").json()
         assert s["scenario"] == "paper_default" and len(s["robots"]) == 3

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hamron_app.scene import FADED
 
+from hamron.palette import ARRIVED, COLLIDED, TIMED_OUT
 from hamron.policy.checkpoint import load_checkpoint_policy
 from hamron.policy.hamron_net import HamronPolicy
 from hamron.sim.lidar import lidar_points
 from hamron.sim.observation import node_trajectory
-from hamron.sim.scenario import save_scenario
+from hamron.sim.scenario import Scenario, save_scenario
 
 from .conftest import free_spot, ray_to, small_scenario
 
@@ -45,15 +47,13 @@ def test_lidar_handle_holds_one_segment_per_ray_ending_at_the_ranges(make_client
     c.post("/api/sim/settings", json={"selected": 2})
     ends2 = lidar_points(st.robot_pos[0, 2], st.robot_yaw[0, 2], obs.lidar[0, 2], sb.sim.ray_angles)
     np.testing.assert_allclose(scene.h["lidar_rays"].points[:, 1, :2], ends2, atol=1e-4)
-    scene.overlays.all_robots = True
-    scene.redraw()
+    scene.set_overlays(all_robots=True)
     allr = scene.h["lidar_rays"].points
     assert allr.shape == (3 * n, 2, 3)
     ends_all = lidar_points(st.robot_pos[0], st.robot_yaw[0], obs.lidar[0], sb.sim.ray_angles).reshape(-1, 2)
     np.testing.assert_allclose(allr[:, 1, :2], ends_all, atol=1e-4)
     # Hit points instead of rays: only the hits are above the ground.
-    scene.overlays.lidar_hits = True
-    scene.redraw()
+    scene.set_overlays(lidar_hits=True)
     pts = scene.h["lidar_hits"].points
     hit = obs.lidar[0].reshape(-1) < sb.sim.cfg.lidar.max_range - 1e-6
     np.testing.assert_allclose(pts[hit, :2], ends_all[hit], atol=2e-2)  # float16 on the wire
@@ -85,9 +85,9 @@ def test_checkpoint_fixture_loads():
 
 
 def test_attention_edges_equal_the_policys_keep_mask(make_client, small_dir, checkpoint_dir):
-    c = make_client("small", checkpoints=checkpoint_dir)
+    c = make_client("small")
     sb, scene = world(c)
-    scene.overlays.all_robots = True
+    scene.set_overlays(all_robots=True)
     c.post("/api/sim/step", json={"steps": 3})
     pol = sb.policies["hamron_tiny"]
     assert isinstance(pol, HamronPolicy)
@@ -118,8 +118,7 @@ def test_attention_edges_equal_the_policys_keep_mask(make_client, small_dir, che
             order = np.argsort(att[i, 1:][ks])
             assert np.all(np.diff(scale[i, ks[order], 1]) >= -1e-6)
     # Hiding the dropped edges; edges only for robots running a learned policy.
-    scene.overlays.hide_dropped = True
-    scene.redraw()
+    scene.set_overlays(hide_dropped=True)
     opac = e.batched_opacities.reshape(R, N - 1)
     np.testing.assert_array_equal(opac > 0, kept)
     c.post("/api/policy", json={"robot": 0, "policy": "orca"})
@@ -150,20 +149,38 @@ def test_predicted_trajectories_start_at_the_detected_entities(make_client, smal
     assert (seg[hidden][..., 2] < 0).all()
 
 
-def test_finished_robots_are_frozen_and_coloured(make_client, small_dir):
-    c = make_client("small", policy="straight")
+def three_endings() -> Scenario:
+    """Robots on straight lines that end three ways: robot 0 arrives, robot 1 runs into
+    obstacle 0, robot 2 is still on its way when the episode's 45 steps are up."""
+    d = small_scenario("three_endings", humans=0).model_dump(mode="json")
+    d["robots"]["fixed"] = [
+        {"start": [-4.5, -4.5], "goal": [4.5, -4.5]},
+        {"start": [-4.5, 3.0], "goal": [4.5, 3.0]},
+        {"start": [-5.0, 5.0], "goal": [5.0, -3.0]},
+    ]
+    d["sim"]["max_steps"] = 45
+    return Scenario.model_validate(d)
+
+
+def test_finished_robots_are_frozen_and_coloured(make_client, scenario_dir):
+    save_scenario(three_endings(), scenario_dir)
+    c = make_client("three_endings", policy="straight")
     sb, scene = world(c)
-    c.post("/api/sim/step", json={"steps": 200})
+    where_finished: dict[int, list[float]] = {}
     s = c.get("/api/state").json()
-    assert s["metrics"]["episode_over"]
-    e = scene.h["robots"]
-    for i, rb in enumerate(s["robots"]):
-        assert not rb["active"] or s["metrics"]["t"] == sb.sim.cfg.max_steps
-        if rb["status"] == "arrived":
-            assert tuple(e.batched_colors[i]) == (89, 161, 79) and e.batched_opacities[i] < 1
-            assert np.linalg.norm(np.array(rb["position"]) - np.array(rb["goal"])) < 0.6
-        elif rb["status"].startswith("collided"):
-            assert tuple(e.batched_colors[i]) == (225, 87, 89)
+    while not s["metrics"]["episode_over"]:
+        s = c.post("/api/sim/step").json()
+        for i, rb in enumerate(s["robots"]):
+            if rb["status"] != "running":
+                where_finished.setdefault(i, rb["position"])
+                assert rb["position"] == where_finished[i], f"robot {i} moved after it finished"
+    assert [rb["status"] for rb in s["robots"]] == ["arrived", "collided (obstacle)", "timeout"]
+    arrived, collided, timed_out = s["robots"]
+    colors, opacities = scene.h["robots"].batched_colors, scene.h["robots"].batched_opacities
+    assert tuple(colors[0]) == ARRIVED and opacities[0] == pytest.approx(FADED) and not arrived["active"]
+    assert np.linalg.norm(np.array(arrived["position"]) - np.array(arrived["goal"])) < 0.6
+    assert tuple(colors[1]) == COLLIDED and opacities[1] == pytest.approx(FADED) and not collided["active"]
+    assert tuple(colors[2]) == TIMED_OUT and s["metrics"]["t"] == sb.sim.cfg.max_steps
 
 
 # ------------------------------------------------------------------------------- editor
@@ -172,7 +189,7 @@ def test_click_places_an_obstacle_in_the_simulator(make_client):
     sb, scene = world(c)
     tools = c.app.state.gui.tools
     tools.set_tool("obstacle")
-    assert tools.sb.scenario.obstacles.random.count == 0  # the draw became fixed entities
+    assert sb.scenario.obstacles.random.count == 0  # the draw became fixed entities
     x, y = free_spot(c.get("/api/state").json(), tools.radius)
     n0 = sb.sim.O
     tools.on_click(ray_to(x, y))
@@ -251,17 +268,16 @@ def test_two_click_tools_select_drag_delete(make_client, small_dir):
     assert (sb.sim.O, sb.sim.H, sb.sim.R) == (2, 4, 3)  # the small scenario's counts, drawn anew
 
 
-def test_gui_save_refuses_bad_names_and_shipped_without_confirmation(make_client, scenario_dir):
+def test_gui_save_refuses_bad_names_and_shipped_ones(make_client, scenario_dir):
     c = make_client("paper_default", policy="orca")
     gui = c.app.state.gui
-    before = (scenario_dir / "paper_default.json").read_bytes()
-    gui._save("../evil", None, confirmed=False)
+    gui.save("../evil")
     assert "Refused" in gui.file_md.content and not list(scenario_dir.parent.glob("evil*"))
-    gui._save("paper_default", None, confirmed=False)
-    assert "confirm" in gui.file_md.content
-    assert (scenario_dir / "paper_default.json").read_bytes() == before
+    gui.save("paper_default", confirmed=True)  # shipped: read-only even when confirmed
+    assert "Refused" in gui.file_md.content and "read-only" in gui.file_md.content
+    assert list(scenario_dir.iterdir()) == []
     gui.tools.set_tool("obstacle")
-    gui._save("my_edit", None, confirmed=False)
+    gui.save("my_edit")
     saved = c.get("/api/scenarios/my_edit").json()
     assert saved["obstacles"]["fixed"] and saved["name"] == "my_edit"
     assert "my_edit" in gui.load_dd.options

@@ -1,13 +1,14 @@
-"""Every checkpoint shipped in ``checkpoints/NAME/policy.pt`` runs live in the sandbox on the
+"""Every shipped checkpoint (``checkpoints/NAME/policy.pt``, package data) runs live in the sandbox on the
 default scenario, with its Gumbel-attention edges drawn as its keep mask says."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from hamron_app.catalog import CHECKPOINT_DIR
 
-SHIPPED_CHECKPOINTS = sorted(p.parent.name for p in CHECKPOINT_DIR.glob("*/policy.pt"))
+from hamron import shipped
+
+SHIPPED_CHECKPOINTS = sorted(shipped.checkpoint_names())
 
 
 def test_a_hamron_checkpoint_is_shipped():
@@ -17,10 +18,10 @@ def test_a_hamron_checkpoint_is_shipped():
 
 @pytest.mark.parametrize("name", SHIPPED_CHECKPOINTS)
 def test_shipped_checkpoint_runs_live_with_its_attention_edges(make_client, name):
-    c = make_client("paper_default", checkpoints=CHECKPOINT_DIR, policy=name)
+    c = make_client("paper_default", policy=name, shipped_checkpoints=True)
     sb, scene = c.app.state.sandbox, c.app.state.scene
     assert {r["policy"] for r in c.get("/api/state").json()["robots"]} == {name}
-    scene.overlays.all_robots = True
+    scene.set_overlays(all_robots=True)
     c.post("/api/sim/step", json={"steps": 5})
     pol = sb.policies[name]
     R, N = sb.sim.R, sb.sim.N

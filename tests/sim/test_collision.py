@@ -20,7 +20,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hamron.sim.collision import circle_toi, first_contact_points, segment_toi, swept_toi
+from hamron.sim.collision import Bodies, Movers, circle_toi, segment_toi, swept_toi
+from hamron.sim.parallel import PARALLEL_MIN_ENVS
 
 TOL = 1e-6
 GROW = 1e-9  # m
@@ -116,15 +117,16 @@ def run_swept(p0, disp, radius, valid, circ_p0, circ_disp, circ_r, circ_valid, s
     toi = np.full((E, A), np.nan)
     hit = np.full((E, A), -7, np.int64)
     f64 = np.float64
-    swept_toi(np.ascontiguousarray(p0, f64).reshape(E, A, 2),
-              np.ascontiguousarray(disp, f64).reshape(E, A, 2),
-              np.ascontiguousarray(radius, f64), np.ascontiguousarray(valid, np.bool_),
-              np.ascontiguousarray(circ_p0, f64).reshape(E, -1, 2),
-              np.ascontiguousarray(circ_disp, f64).reshape(E, -1, 2),
-              np.ascontiguousarray(circ_r, f64).reshape(E, -1),
-              np.ascontiguousarray(circ_valid, np.bool_).reshape(E, -1),
-              np.ascontiguousarray(self_circle, np.int64),
-              np.ascontiguousarray(segments, f64).reshape(E, -1, 4), toi, hit)
+    movers = Movers(p0=np.ascontiguousarray(p0, f64).reshape(E, A, 2),
+                    disp=np.ascontiguousarray(disp, f64).reshape(E, A, 2),
+                    radius=np.ascontiguousarray(radius, f64),
+                    valid=np.ascontiguousarray(valid, np.bool_),
+                    self_circle=np.ascontiguousarray(self_circle, np.int64))
+    bodies = Bodies(p0=np.ascontiguousarray(circ_p0, f64).reshape(E, -1, 2),
+                    disp=np.ascontiguousarray(circ_disp, f64).reshape(E, -1, 2),
+                    radius=np.ascontiguousarray(circ_r, f64).reshape(E, -1),
+                    valid=np.ascontiguousarray(circ_valid, np.bool_).reshape(E, -1))
+    swept_toi(movers, bodies, np.ascontiguousarray(segments, f64).reshape(E, -1, 4), toi, hit)
     return toi, hit
 
 
@@ -384,7 +386,8 @@ def test_earliest_hit_wins():
 
 def test_batch_serial_equals_parallel_and_contact_points():
     rng = np.random.default_rng(11)
-    E, A, C, W = 7, 3, 10, 4
+    E, A, C, W = 9, 3, 10, 4
+    assert E >= PARALLEL_MIN_ENVS  # the whole batch takes the parallel twin, one env the serial
     scene = (rng.uniform(-4, 4, (E, A, 2)), rng.normal(0, 2, (E, A, 2)),
              rng.uniform(0.1, 0.4, (E, A)), rng.random((E, A)) < 0.8,
              rng.uniform(-5, 5, (E, C, 2)), rng.normal(0, 0.5, (E, C, 2)),
@@ -397,7 +400,7 @@ def test_batch_serial_equals_parallel_and_contact_points():
         np.testing.assert_array_equal(h1[0], hit[e])
     # at the contact time the mover touches the body it names
     p0, disp, radius = scene[:3]
-    pts = first_contact_points(p0, disp, toi)
+    pts = p0 + np.minimum(toi, 1.0)[..., None] * disp  # centres at their time of impact
     for e, a in zip(*np.nonzero(np.isfinite(toi) & (toi > 0)), strict=True):
         c = hit[e, a]
         if c < C:

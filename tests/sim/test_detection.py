@@ -6,6 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hamron.sim import detection as det
 from hamron.sim.detection import detect, node_entity_table, robot_node_index
 from hamron.sim.observation import node_dim, node_trajectory
 
@@ -55,6 +56,11 @@ def reference(rp, rv, ryaw, rr, ract, hp, hr, seen_pos, seen, dt, fov, rng_, hor
     return nodes, mask, r_pred, intr, new_seen_pos, new_seen
 
 
+def params(fov, det_range):
+    return det.DetectionParams(dt=0.25, fov=float(fov), max_range=float(det_range), horizon=5, r_collision=-1.0,
+                           intrusion_distance=0.25)
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
@@ -88,7 +94,9 @@ def test_detect_matches_reference(seed, E, R, H, fov_deg, det_range):
     mask = np.empty((E, R, N), bool)
     r_pred = np.empty((E, R))
     intr = np.empty((E, R), bool)
-    detect(*args, sp, sn, 0.25, fov, det_range, 5, -1.0, 0.25, nodes, mask, r_pred, intr)
+    detect(det.DetectionRobots(pos=rp, vel=rv, yaw=ryaw, radius=rr, active=ract), det.DetectionHumans(pos=hp, radius=hr),
+           det.Tracks(seen_pos=sp, seen=sn), params(fov, det_range),
+           det.Detections(nodes=nodes, mask=mask, r_pred=r_pred, intruding=intr))
     np.testing.assert_allclose(nodes, ref[0], atol=1e-5)  # float32 output
     np.testing.assert_array_equal(mask, ref[1])
     np.testing.assert_allclose(r_pred, ref[2], atol=1e-12)
@@ -106,14 +114,16 @@ def test_node_tables():
 
 def test_constant_velocity_prediction_in_robot_frame():
     # Robot at origin facing +y; a human 2 m ahead (world (0, 2)) walking +x at 1 m/s.
-    rp = np.zeros((1, 1, 2))
-    args = (rp, np.zeros((1, 1, 2)), np.full((1, 1), np.pi / 2), np.full((1, 1), 0.3), np.ones((1, 1), bool))
+    robots = det.DetectionRobots(pos=np.zeros((1, 1, 2)), vel=np.zeros((1, 1, 2)), yaw=np.full((1, 1), np.pi / 2),
+                    radius=np.full((1, 1), 0.3), active=np.ones((1, 1), bool))
     hp = np.array([[[0.0, 2.0]]])
     seen_pos = np.array([[[[0, 0], [-0.25, 2.0]]]], float)
     seen = np.array([[[False, True]]])
     nodes = np.empty((1, 1, 2, node_dim(5)), np.float32)
-    out = (nodes, np.empty((1, 1, 2), bool), np.empty((1, 1)), np.empty((1, 1), bool))
-    detect(*args, hp, np.full((1, 1), 0.3), seen_pos, seen, 0.25, 2 * np.pi, 6.0, 5, -1.0, 0.25, *out)
+    out = det.Detections(nodes=nodes, mask=np.empty((1, 1, 2), bool), r_pred=np.empty((1, 1)),
+                     intruding=np.empty((1, 1), bool))
+    detect(robots, det.DetectionHumans(pos=hp, radius=np.full((1, 1), 0.3)), det.Tracks(seen_pos=seen_pos, seen=seen),
+           params(2 * np.pi, 6.0), out)
     traj = node_trajectory(nodes)[0, 0, 1]  # [6, 2]
     # Robot frame: x forward (+y world), y left (-x world): the human is at (2, 0) moving to -y.
     expect = np.array([[2.0, -0.25 * k] for k in range(6)])

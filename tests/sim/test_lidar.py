@@ -16,8 +16,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hamron.sim.lidar import lidar_points, lidar_scan
+from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_points, lidar_scan
 from hamron.sim.observation import lidar_angles
+from hamron.sim.parallel import PARALLEL_MIN_ENVS
 
 TOL = 1e-6
 AMB = 1e-9  # m (or m^2): a quantity this close to a hit/miss boundary is "ambiguous"
@@ -102,13 +103,15 @@ def ref_scan(origin, yaw, circles, circle_valid, self_circle, segments, ray_angl
 def run_scan(origin, yaw, circles, circle_valid, self_circle, segments, ray_angles, max_range):
     E, R = yaw.shape
     out = np.full((E, R, len(ray_angles)), np.nan)  # must be written fully
-    lidar_scan(np.ascontiguousarray(origin, dtype=np.float64),
-               np.ascontiguousarray(yaw, dtype=np.float64),
-               np.ascontiguousarray(circles, dtype=np.float64).reshape(E, -1, 3),
-               np.ascontiguousarray(circle_valid, dtype=np.bool_).reshape(E, -1),
-               np.ascontiguousarray(self_circle, dtype=np.int64),
-               np.ascontiguousarray(segments, dtype=np.float64).reshape(E, -1, 4),
-               np.ascontiguousarray(ray_angles, dtype=np.float64), max_range, out)
+    robots = LidarRobots(origin=np.ascontiguousarray(origin, dtype=np.float64),
+                         yaw=np.ascontiguousarray(yaw, dtype=np.float64),
+                         self_circle=np.ascontiguousarray(self_circle, dtype=np.int64))
+    world = LidarWorld(circles=np.ascontiguousarray(circles, dtype=np.float64).reshape(E, -1, 3),
+                       circle_valid=np.ascontiguousarray(circle_valid, dtype=np.bool_).reshape(E, -1),
+                       segments=np.ascontiguousarray(segments, dtype=np.float64).reshape(E, -1, 4))
+    params = LidarParams(ray_angles=np.ascontiguousarray(ray_angles, dtype=np.float64),
+                         max_range=float(max_range))
+    lidar_scan(robots, world, params, out)
     return out
 
 
@@ -370,6 +373,7 @@ def test_wall_across_the_wrap_and_behind():
 def test_batch_is_independent_and_serial_equals_parallel():
     rng = np.random.default_rng(7)
     E, R, C, W = 9, 3, 20, 5
+    assert E >= PARALLEL_MIN_ENVS  # the whole batch takes the parallel twin, one env the serial
     origin = rng.uniform(-5, 5, (E, R, 2))
     yaw = rng.uniform(-np.pi, np.pi, (E, R))
     circles = np.concatenate([rng.uniform(-6, 6, (E, C, 2)), rng.uniform(0.2, 0.8, (E, C, 1))], -1)

@@ -1,7 +1,9 @@
+import math
+
 import numpy as np
 import pytest
 
-from hamron.sim.metrics import EpisodeLog, summarize, wilson
+from hamron.sim.metrics import EpisodeLog, intrusion_percent, outcome_counts, summarize, wilson
 from hamron.sim.state import COLLISION_HUMAN, COLLISION_WALL, RUNNING, SUCCESS, TIMEOUT
 
 
@@ -34,3 +36,27 @@ def test_episode_log_collects_only_ended_robot_episodes():
     z = np.array([[1, 2], [3, 4]])
     log.add(outcome, z, z * 1.0, z * 0, where=np.array([[True, True], [False, False]]))
     assert log.outcome == [SUCCESS] and log.steps == [2]
+
+
+def test_outcome_counts_count_each_kind_and_leave_running_out():
+    outcome = np.array([RUNNING, SUCCESS, SUCCESS, COLLISION_HUMAN, COLLISION_WALL, COLLISION_WALL, TIMEOUT])
+    counts = outcome_counts(outcome)
+    assert counts == {
+        "success": 2, "collision": 3, "timeout": 1,
+        "collision_human": 1, "collision_robot": 0, "collision_obstacle": 0, "collision_wall": 2,
+    }  # fmt: skip
+    assert sum(counts[k] for k in ("success", "collision", "timeout")) == len(outcome) - 1
+
+
+def test_episode_log_counts_and_intrusion_are_its_summarys():
+    log = EpisodeLog(dt=0.25)
+    assert log.counts()["success"] == 0 and math.isnan(log.mean_intrusion_percent())
+    outcome = np.array([SUCCESS, COLLISION_HUMAN, TIMEOUT, RUNNING])
+    steps = np.array([40, 10, 100, 7])
+    intrusions = np.array([4, 10, 0, 7])
+    log.add(outcome, steps, steps * 0.5, intrusions)
+    assert log.counts() == outcome_counts(outcome[:3])
+    # 10% and 100% and 0%, averaged over the three finished robot-episodes (not pooled over steps).
+    assert log.mean_intrusion_percent() == pytest.approx(110 / 3)
+    assert log.mean_intrusion_percent() == pytest.approx(log.summary()["intrusion_ratio"].mean)
+    np.testing.assert_allclose(intrusion_percent(np.array([0, 3]), np.array([0, 12])), [0.0, 25.0])

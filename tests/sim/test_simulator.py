@@ -32,14 +32,19 @@ def run(sc, actions, num_envs=1, seed=0):
 
 
 def test_robot_driven_into_wall_at_full_speed_collides():
-    sc = make_scenario(robots=[((4.0, 0.0), (5.5, 0.0))], walls=[(5.0, -2.0, 5.0, 2.0)])
-    _, st, outs = run(sc, [FORWARD] * 4)
+    sc = make_scenario(robots=[((4.0, 0.0), (5.5, 0.0))], walls=[(5.0, -2.0, 5.0, 2.0)], end_mode="remove")
+    sim = Simulator(sc, 1, auto_reset=False)  # the removed robot stays where it stopped
+    rng = np.random.default_rng(0)
+    st, _ = sim.reset(rng)
+    outs = []
+    for _ in range(4):
+        st, out = sim.step(st, np.broadcast_to(FORWARD, (1, 1, 2)).copy(), rng)
+        outs.append(out)
     kinds = [int(o.outcome[0, 0]) for o in outs]
-    assert COLLISION_WALL in kinds
-    k = kinds.index(COLLISION_WALL)
-    assert outs[k].reward[0, 0] == -1.0 and outs[k].terminated[0, 0]
+    assert kinds == [RUNNING, RUNNING, COLLISION_WALL, RUNNING]  # 4.25, 4.5, then 4.75 would cross 4.7
+    assert outs[2].reward[0, 0] == -1.0 and outs[2].terminated[0, 0]
     # It stopped at the contact point (centre one radius from the wall), not beyond.
-    assert 4.0 + 0.25 * k <= 5.0 - 0.3 + 1e-9
+    np.testing.assert_allclose(st.robot_pos[0, 0], [5.0 - 0.3, 0.0], atol=1e-12)
 
 
 def test_no_tunnelling_through_a_thin_wall_at_high_speed():
@@ -130,6 +135,10 @@ def test_respawn_mode_gives_a_new_start_and_goal():
     sim, st, outs = run(sc, [FORWARD])
     assert outs[0].outcome[0, 0] == SUCCESS and outs[0].reset_agents[0, 0] and not outs[0].reset_agents[0, 1]
     assert st.robot_active[0, 0] and st.ep_steps[0, 0] == 0  # back, with fresh counters
+    # A fixed robot's new episode is its own: back at its start, the same goal ahead of it.
+    np.testing.assert_array_equal(st.robot_pos[0, 0], [0.0, 0.0])
+    np.testing.assert_array_equal(st.robot_goal[0, 0], [0.5, 0.0])
+    assert st.goal_dist[0, 0] == 0.5 and np.isfinite(st.robot_pos[0, 1]).all()
 
 
 def test_random_robots_respawn_somewhere_else():
@@ -261,7 +270,6 @@ def test_every_shipped_scenario_steps_200_steps_without_nan(name):
             assert np.isfinite(a).all()
         assert (obs.lidar >= 0).all() and (obs.lidar <= sc.sim.lidar.max_range + 1e-6).all()
         assert (np.abs(env.state.human_pos) < sc.arena_size / 2).all()  # nobody leaves the arena
-    assert RUNNING == 0
 
 
 def test_without_auto_reset_the_final_state_stays():

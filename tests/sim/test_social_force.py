@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from hamron.sim import social_force as sfm
 from hamron.sim.config import HumanConfig, SocialForceConfig
-from hamron.sim.social_force import social_force_params, social_force_velocity
+from hamron.sim.social_force import Crowd, Surroundings, social_force_params, social_force_velocity
 
 DT = 0.25
 CFG = SocialForceConfig()
@@ -124,12 +124,17 @@ def make_scene(pos, goal, pref=None, vel=None, active=None, obstacles=(), segmen
     )
 
 
+def bundles(pos, vel, goal, pref, active, obstacles, segments):
+    """The kernel's named bundles from the arrays of a scene."""
+    crowd = Crowd(pos=pos, vel=vel, goal=goal, pref_speed=pref, active=active)
+    return crowd, Surroundings(obstacles=obstacles, segments=segments)
+
+
 def call(scene, params=PARAMS, dt=DT):
     out = np.full_like(scene["vel"], np.nan)
-    social_force_velocity(
-        scene["pos"], scene["vel"], scene["goal"], scene["pref"], scene["active"],
-        scene["obstacles"], scene["segments"], params, dt, out,
-    )  # fmt: skip
+    s = scene
+    social_force_velocity(*bundles(s["pos"], s["vel"], s["goal"], s["pref"], s["active"], s["obstacles"],
+                                   s["segments"]), params, dt, out)
     return out
 
 
@@ -153,7 +158,7 @@ def simulate(scene, steps, params=PARAMS, dt=DT):
 
 @st.composite
 def random_scenes(draw):
-    E = draw(st.integers(1, 6))  # 4+ takes the parallel path
+    E = draw(st.integers(1, 9))  # 8+ (PARALLEL_MIN_ENVS) takes the parallel twin
     H = draw(st.integers(0, 9))
     O = draw(st.integers(0, 5))
     W = draw(st.integers(0, 3))
@@ -189,7 +194,7 @@ def random_scenes(draw):
 def test_kernel_matches_reference(scene):
     pos, vel, goal, pref, active, obstacles, segments, params = scene
     out = np.full_like(vel, np.nan)
-    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, params, DT, out)
+    social_force_velocity(*bundles(pos, vel, goal, pref, active, obstacles, segments), params, DT, out)
     expected = reference_velocity(pos, vel, goal, pref, active, obstacles, segments, params, DT)
     np.testing.assert_allclose(out, expected, rtol=0, atol=1e-6)
     assert np.all(out[~active] == 0.0)
@@ -206,12 +211,13 @@ def test_serial_and_parallel_paths_agree():
     obstacles = np.concatenate([rng.uniform(-6, 6, (E, O, 2)), rng.uniform(0.2, 0.8, (E, O, 1))], -1)
     segments = rng.uniform(-6, 6, (E, W, 4))
     a, b = np.zeros_like(vel), np.zeros_like(vel)
-    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, a, parallel=False)
-    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, b, parallel=True)
+    crowd, surroundings = bundles(pos, vel, goal, pref, active, obstacles, segments)
+    social_force_velocity(crowd, surroundings, PARAMS, DT, a, parallel=False)
+    social_force_velocity(crowd, surroundings, PARAMS, DT, b, parallel=True)
     np.testing.assert_array_equal(a, b)
     c = np.zeros_like(vel)
-    for e in range(E):  # the per-environment kernel a fused step would call
-        sfm.env_social_force(e, pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, c)
+    for e in range(E):  # the per-environment kernel both twins run
+        sfm.env_social_force(e, crowd, surroundings, PARAMS, DT, c)
     np.testing.assert_array_equal(a, c)
 
 
@@ -427,6 +433,7 @@ def test_in_place_update_matches_separate_output():
     obstacles = np.zeros((E, 2, 3)) + (0.0, 0.0, 0.4)
     segments = np.zeros((E, 1, 4)) + (-3.0, 2.5, 3.0, 2.5)
     out = np.zeros_like(vel)
-    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, out)
-    social_force_velocity(pos, vel, goal, pref, active, obstacles, segments, PARAMS, DT, vel)
+    crowd, surroundings = bundles(pos, vel, goal, pref, active, obstacles, segments)
+    social_force_velocity(crowd, surroundings, PARAMS, DT, out)
+    social_force_velocity(crowd, surroundings, PARAMS, DT, vel)  # in place: out_vel is crowd.vel
     np.testing.assert_array_equal(vel, out)

@@ -1,4 +1,5 @@
-"""IPPO: GAE against a hand computation, checkpoints, exact resume, a learning test."""
+"""IPPO: GAE and the PPO loss against hand computations, checkpoints, exact resume (also from the
+old checkpoint layout and with changed run settings), the recording of a run."""
 
 import os
 import subprocess
@@ -15,8 +16,9 @@ from hamron.policy.checkpoint import (
     load_checkpoint_policy,
     read_checkpoint,
 )
-from hamron.train.config import TrainConfig
-from hamron.train.ppo import Trainer, gae
+from hamron.recording.layout import eval_prefix
+from hamron.train.config import ResumeConflict, TrainConfig
+from hamron.train.ppo import Trainer, gae, ppo_loss
 from tests.helpers import make_scenario
 
 
@@ -32,6 +34,74 @@ def test_gae_matches_hand_computation():
     adv, ret = gae(r, v, d, nv, gamma, lam)
     np.testing.assert_allclose(adv[:, 0].numpy(), [0.572, -0.4, 2.33], atol=1e-6)
     np.testing.assert_allclose(ret.numpy(), (adv + v).numpy())
+
+
+# Three samples in the world and one padded (weight 0) whose huge values must count nowhere.
+# Ratios exp(new - old) = 1.5, 0.5, 1.1; clip 0.2 -> clipped ratios 1.2, 0.8, 1.1.
+NEW_LOGP = torch.log(torch.tensor([1.5, 0.5, 1.1, 3.0]))
+OLD_LOGP = torch.zeros(4)
+ADV = torch.tensor([1.0, -2.0, 4.0, 100.0])
+VALUES = torch.tensor([1.0, 0.0, 2.0, 50.0])
+OLD_VALUES = torch.tensor([0.5, 0.5, 2.0, 0.0])
+RETURNS = torch.tensor([2.0, 1.0, 2.0, -50.0])
+ENTROPY = torch.tensor([0.3, 0.6, 0.9, 100.0])
+WEIGHTS = torch.tensor([1.0, 1.0, 1.0, 0.0])
+COEFS = dict(clip_coef=0.2, vf_coef=0.5, ent_coef=0.1, norm_adv=False)
+
+
+def test_ppo_loss_clips_both_sides_and_ignores_padding():
+    loss, st = ppo_loss(NEW_LOGP, OLD_LOGP, ADV, VALUES, OLD_VALUES, RETURNS, ENTROPY, WEIGHTS, **COEFS)
+    # Policy term max(-A r, -A clip(r)) per sample:
+    #   A = 1,  r = 1.5: max(-1.5, -1.2) = -1.2  (good action, ratio above 1 + eps: clipped)
+    #   A = -2, r = 0.5: max( 1.0,  1.6) =  1.6  (bad action, ratio below 1 - eps: clipped)
+    #   A = 4,  r = 1.1: max(-4.4, -4.4) = -4.4  (inside the clip range)
+    # mean over the 3 samples in the world: (-1.2 + 1.6 - 4.4) / 3 = -4/3
+    assert st["policy_loss"].item() == pytest.approx(-4 / 3, abs=1e-6)
+    # Value term 0.5 * mean (v - ret)^2 = 0.5 * (1 + 1 + 0) / 3 = 1/3
+    assert st["value_loss"].item() == pytest.approx(1 / 3, abs=1e-6)
+    # Entropy mean (0.3 + 0.6 + 0.9) / 3 = 0.6
+    assert st["entropy"].item() == pytest.approx(0.6, abs=1e-6)
+    # loss = policy - 0.1 * entropy + 0.5 * value = -4/3 - 0.06 + 1/6 = -1.226667
+    assert loss.item() == pytest.approx(-4 / 3 - 0.06 + 1 / 6, abs=1e-6)
+    # Clipped ratios: 1.5 and 0.5 left [0.8, 1.2], 1.1 did not: 2 of 3.
+    assert st["clipfrac"].item() == pytest.approx(2 / 3, abs=1e-6)
+    # approx_kl = mean((r - 1) - log r) = ((0.5 - ln 1.5) + (-0.5 - ln 0.5) + (0.1 - ln 1.1)) / 3
+    #           = (0.094535 + 0.193147 + 0.004690) / 3 = 0.097457
+    assert st["approx_kl"].item() == pytest.approx(0.097457, abs=1e-6)
+
+
+def test_ppo_loss_clipped_value_term():
+    loss, st = ppo_loss(NEW_LOGP, OLD_LOGP, ADV, VALUES, OLD_VALUES, RETURNS, ENTROPY, WEIGHTS, **COEFS, clip_vloss=True)
+    # v_clip = old + clamp(v - old, -0.2, 0.2) = 0.7, 0.3, 2.0
+    # max((v - ret)^2, (v_clip - ret)^2) = max(1, 1.69), max(1, 0.49), max(0, 0) = 1.69, 1, 0
+    # 0.5 * (1.69 + 1 + 0) / 3 = 0.448333
+    assert st["value_loss"].item() == pytest.approx(0.5 * 2.69 / 3, abs=1e-6)
+    assert loss.item() == pytest.approx(-4 / 3 - 0.06 + 0.5 * 0.5 * 2.69 / 3, abs=1e-6)
+
+
+def test_ppo_loss_normalises_advantages_over_the_weighted_samples():
+    new = torch.log(torch.tensor([1.0, 1.5, 1.0]))
+    adv = torch.tensor([1.0, 3.0, 100.0])  # the third is padding
+    w = torch.tensor([1.0, 1.0, 0.0])
+    z = torch.zeros(3)
+    _, st = ppo_loss(new, z, adv, z, z, z, z, w, clip_coef=0.2, vf_coef=0.5, ent_coef=0.0, norm_adv=True)
+    # mean 2, std sqrt(((1-2)^2 + (3-2)^2) / 2) = 1 -> A = -1, 1 (the padding would move both)
+    # -1 at r = 1: max(1, 1) = 1; 1 at r = 1.5: max(-1.5, -1.2) = -1.2; mean (1 - 1.2) / 2 = -0.1
+    assert st["policy_loss"].item() == pytest.approx(-0.1, abs=1e-6)
+    # With no sample in the world every mean is 0 (the weight sum is clamped to 1), not NaN.
+    loss, st = ppo_loss(new, z, adv, z, z, z, z, torch.zeros(3), clip_coef=0.2, vf_coef=0.5, ent_coef=0.0, norm_adv=True)
+    assert loss.item() == 0.0 and st["policy_loss"].item() == 0.0
+
+
+def test_ppo_loss_entropy_is_a_bonus_and_values_move_towards_returns():
+    ent = ENTROPY.clone().requires_grad_(True)
+    v = VALUES.clone().requires_grad_(True)
+    loss, _ = ppo_loss(NEW_LOGP, OLD_LOGP, ADV, v, OLD_VALUES, RETURNS, ent, WEIGHTS, **COEFS)
+    loss.backward()
+    # d loss / d entropy_i = -ent_coef * w_i / sum(w) = -0.1 / 3 for the samples in the world
+    np.testing.assert_allclose(ent.grad.numpy(), [-0.1 / 3] * 3 + [0.0], atol=1e-7)
+    # d loss / d v_i = vf_coef * (v_i - ret_i) * w_i / sum(w) = 0.5 * (-1, -1, 0) / 3
+    np.testing.assert_allclose(v.grad.numpy(), [-0.5 / 3, -0.5 / 3, 0.0, 0.0], atol=1e-7)
 
 
 def tiny_config(**kw):
@@ -55,10 +125,48 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
     assert c.update == 2
     c.train(progress=False)
     assert c.update == a.update == 4 and c.global_step == a.global_step
+    assert_same_run(a, c)
+    assert (tmp_path / "a" / POLICY_FILE).is_file()
+
+
+def assert_same_run(a: Trainer, c: Trainer) -> None:
+    """The same weights and the same environments, bit for bit."""
     for (k, pa), (_, pc) in zip(a.net.state_dict().items(), c.net.state_dict().items(), strict=True):
         assert torch.equal(pa, pc), k
     np.testing.assert_array_equal(a.env.state.robot_pos, c.env.state.robot_pos)
-    assert (tmp_path / "a" / POLICY_FILE).is_file()
+    np.testing.assert_array_equal(a.env.state.human_pos, c.env.state.human_pos)
+
+
+def test_resume_from_a_checkpoint_of_the_old_layout(tmp_path):
+    # Checkpoints written before the environment saved its own state kept its simulator state
+    # in carry.env_state and its RNG in rng.env; they must still resume exactly.
+    a = Trainer(tiny_config(), tmp_path / "a", scenario=tiny_scenario())
+    a.train(progress=False)
+    b = Trainer(tiny_config(), tmp_path / "b", scenario=tiny_scenario())
+    b.train(progress=False, stop_after=2)
+    data = read_checkpoint(tmp_path / "b" / TRAINING_FILE)
+    env = data.pop("env")
+    data["rng"]["env"], data["carry"]["env_state"] = env["rng"], env["state"]
+    torch.save(data, tmp_path / "b" / TRAINING_FILE)
+    c = Trainer.from_checkpoint(tmp_path / "b")
+    c.train(progress=False)
+    assert c.update == a.update == 4
+    assert_same_run(a, c)
+
+
+def test_resume_applies_run_settings_and_refuses_training_settings(tmp_path):
+    a = Trainer(tiny_config(), tmp_path / "a", scenario=tiny_scenario())
+    a.train(progress=False)
+    b = Trainer(tiny_config(), tmp_path / "b", scenario=tiny_scenario())
+    b.train(progress=False, stop_after=2)
+    with pytest.raises(ResumeConflict, match="update_epochs: the run was trained with 2, not 3"):
+        Trainer.from_checkpoint(tmp_path / "b", changes={"update_epochs": 3})
+    # When it saves and records changes nothing it learns; repeated values are accepted.
+    c = Trainer.from_checkpoint(tmp_path / "b", changes={"checkpoint_every": 3, "eval_every": 7, "seed": 3, "learning_rate": 0.0008})
+    assert (c.cfg.checkpoint_every, c.cfg.eval_every) == (3, 7)
+    c.train(progress=False)
+    assert_same_run(a, c)
+    assert read_checkpoint(tmp_path / "b" / TRAINING_FILE)["train_config"]["checkpoint_every"] == 3
 
 
 def first_reset_steps(trainer, steps):
@@ -116,7 +224,8 @@ def test_bad_checkpoints_say_why(tmp_path):
 
 
 def test_recording_holds_the_scalars_the_trainer_computed(tmp_path):
-    from hamron.train.recorder import TrainRecorder, entity_paths, read_scalars
+    from hamron.recording.reader import entity_paths, read_scalars
+    from hamron.recording.writer import TrainRecorder
 
     logged = []
 
@@ -136,8 +245,10 @@ def test_recording_holds_the_scalars_the_trainer_computed(tmp_path):
         got = back[name]
         assert [s for s, _ in got] == [s for s, _ in expect]
         np.testing.assert_allclose([v for _, v in got], [v for _, v in expect], rtol=1e-6)
-    paths = entity_paths(tmp_path / "train.rrd")
-    assert any(p.startswith("/eval/step_") or p.startswith("eval/step_") for p in paths)  # world frames drawn
+    # One evaluation episode drawn at every second update's step, and none at the others.
+    drawn = {p.split("/")[1] for p in entity_paths(tmp_path / "train.rrd") if p.startswith("eval/")}
+    assert drawn == {eval_prefix(step).split("/")[1] for step, _ in logged[1::2]}
+    assert f"{eval_prefix(logged[1][0])}/robots" in entity_paths(tmp_path / "train.rrd")
 
 
 def test_trainer_keeps_the_torch_thread_count_it_was_given(tmp_path):

@@ -19,18 +19,12 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from hamron.ports import free_port, listening
+from hamron.recording.reader import entity_paths, read_scalars, recording_id_of, summarize_recording
+from hamron.recording.viewer import rerun_cli, stop_process
+from hamron.recording.world import WorldFrame
+from hamron.recording.writer import TrainRecorder
 from hamron.sim.scenario import load_scenario
 from hamron.sim.simulator import Simulator
-from hamron.train import recorder as rec_mod
-from hamron.train.recorder import (
-    TrainRecorder,
-    WorldFrame,
-    entity_paths,
-    read_scalars,
-    recording_id_of,
-    rerun_cli,
-    summarize_recording,
-)
 
 NAMES = ("charts/success_rate", "losses/policy_loss", "reward/collision")
 
@@ -134,17 +128,17 @@ def test_one_writer_per_file(tmp_path):
 CRASH = textwrap.dedent(
     """
     import os, sys
-    from hamron.train.recorder import TrainRecorder
+    from hamron.recording.writer import TrainRecorder
     rec = TrainRecorder(sys.argv[1], "rid", resume=False)
     for s in range(5):
         rec.log_scalars(s, {"a": float(s), "b": float(s)})
     rec.flush()                      # train.rrd holds steps 0..4
     for s in range(5, 10):
         rec.log_scalars(s, {"a": float(s)})
-    rec._push_scalars(); rec._rec.flush()
+    rec.flush(fold=False)
     for s in range(5, 10):
         rec.log_scalars(s, {"b": float(s)})
-    rec._push_scalars(); rec._rec.flush()   # the part file holds 5..9, no footer
+    rec.flush(fold=False)            # the part file holds 5..9, no footer
     os._exit(0)                      # crash: no close()
     """
 )
@@ -157,7 +151,7 @@ def test_crashed_session_is_salvaged_on_resume(tmp_path, caplog):
     assert len(parts) == 1
     data = parts[0].read_bytes()
     parts[0].write_bytes(data[:-10])  # and its last message cut short
-    with caplog.at_level("WARNING", logger="hamron.train.recorder"):
+    with caplog.at_level("WARNING", logger="hamron.recording.writer"):
         with TrainRecorder(path, "rid", resume=True) as rec:
             rec.log_scalars(10, {"a": 10.0})
     assert "salvaging" in caplog.text  # the Python reader rejected it; `rerun rrd merge` kept the rest
@@ -279,13 +273,13 @@ def test_connect_streams_to_running_receiver(tmp_path):
         assert recording_id_of(live) == "live-rid"
         assert read_scalars(path)["charts/x"] == got["charts/x"]  # the file has it too
     finally:
-        rec_mod._stop_process(proc)
+        stop_process(proc)
 
 
 def test_serve_web_starts_and_stops_native_viewer(tmp_path, capsys):
     path = tmp_path / "train.rrd"
     rec = TrainRecorder(path, "rid", resume=False, serve_web=True, web_port=0, grpc_port=0)
-    server, home = rec._server, rec._home.dir
+    server, home = rec.viewer.process, rec.viewer.home.dir
     assert server is not None and server.poll() is None
     assert rec.web_url in capsys.readouterr().out
     assert rec.web_url.startswith("http://127.0.0.1:") and "rerun%2Bhttp%3A%2F%2F127.0.0.1%3A" in rec.web_url

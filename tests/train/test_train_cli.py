@@ -1,4 +1,5 @@
-"""`hamron train` as a user runs it: a subprocess stopped by SIGTERM, then resumed."""
+"""`hamron train` as a user runs it: a subprocess stopped by SIGTERM, then resumed; which options a
+resumed run takes, repeats or refuses."""
 
 import os
 import signal
@@ -6,11 +7,14 @@ import subprocess
 import sys
 import time
 
+from hamron.cli import main
 from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, read_checkpoint
-from hamron.train.recorder import read_scalars
+from hamron.recording.reader import read_scalars
 
-ARGS = ["--scenario", "open_crossing", "--robots", "2", "--num-envs", "2", "--rollout-steps", "16", "--chunk-len", "8",
-        "--num-minibatches", "2", "--update-epochs", "1", "--checkpoint-every", "1", "--eval-every", "2", "--no-progress"]  # fmt: skip
+SMALL = ["--scenario", "open_crossing", "--robots", "2", "--num-envs", "2", "--rollout-steps", "16", "--chunk-len", "8",
+         "--num-minibatches", "2", "--update-epochs", "1", "--no-progress"]  # fmt: skip
+UPDATE = 2 * 2 * 16  # robot-steps per update of SMALL
+ARGS = [*SMALL, "--checkpoint-every", "1", "--eval-every", "2"]
 
 
 def hamron(*args, **kw):
@@ -37,7 +41,7 @@ def test_sigterm_saves_and_resume_appends(tmp_path):
     p = hamron("--run", str(run), "--steps", "100k", *ARGS, xdg=str(tmp_path))
     out, _ = p.communicate(timeout=120)
     assert p.returncode == 2 and "--resume" in out
-    budget = first + 2 * 64
+    budget = first + 2 * UPDATE
     p = hamron("--run", str(run), "--resume", "--steps", str(budget), "--no-progress", xdg=str(tmp_path))
     out, _ = p.communicate(timeout=300)
     assert p.returncode == 0, out
@@ -52,4 +56,35 @@ def test_sigterm_saves_and_resume_appends(tmp_path):
 def test_bad_run_name_refused(tmp_path):
     p = hamron("--run", str(tmp_path / ".." / "x"), *ARGS, xdg=str(tmp_path))
     out, _ = p.communicate(timeout=60)
-    assert p.returncode == 2 and "run" in out
+    assert p.returncode == 2 and "the run name must be" in out
+
+
+def test_resume_applies_run_settings_and_accepts_repeated_ones(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
+    run = tmp_path / "runs" / "r"
+    assert main(["train", "--run", str(run), "--steps", str(2 * UPDATE), *SMALL]) == 0
+    saved = read_checkpoint(run / TRAINING_FILE)
+    assert saved["progress"]["update"] == 2 and saved["train_config"]["checkpoint_every"] == 10
+    # --steps and --checkpoint-every change; --seed 0 and --num-envs 2 repeat the saved values.
+    args = ["--resume", "--steps", str(4 * UPDATE), "--checkpoint-every", "3", "--seed", "0", "--num-envs", "2", "--no-progress"]
+    assert main(["train", "--run", str(run), *args]) == 0
+    data = read_checkpoint(run / TRAINING_FILE)
+    assert data["progress"]["update"] == 4
+    assert data["train_config"]["total_steps"] == 4 * UPDATE and data["train_config"]["checkpoint_every"] == 3
+    assert data["train_config"]["seed"] == 0 and data["train_config"]["num_envs"] == 2
+
+
+def test_resume_refuses_a_changed_training_setting(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
+    run = tmp_path / "runs" / "r"
+    assert main(["train", "--run", str(run), "--steps", str(UPDATE), *SMALL]) == 0
+    before = (run / TRAINING_FILE).read_bytes()
+    rrd = (run / "train.rrd").read_bytes()
+    capsys.readouterr()
+    assert main(["train", "--run", str(run), "--resume", "--steps", str(3 * UPDATE), "--update-epochs", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "--update-epochs 3 differs from the run's saved value (--update-epochs 1)" in err
+    assert main(["train", "--run", str(run), "--resume", "--no-stagger-episodes"]) == 2
+    assert "--no-stagger-episodes differs from the run's saved value (--stagger-episodes)" in capsys.readouterr().err
+    # Refused before anything was touched.
+    assert (run / TRAINING_FILE).read_bytes() == before and (run / "train.rrd").read_bytes() == rrd

@@ -1,0 +1,175 @@
+"""The drawing of one frame of a world as Rerun archetypes (rerun-sdk 0.41).
+
+:class:`WorldFrame` gathers what is drawn of one environment of a simulator state (world frame,
+metres); :func:`static_archetypes` and :func:`frame_archetypes` turn it into Rerun archetypes,
+keyed by entity name under the episode's path: ``walls`` and ``obstacles`` (static, logged once
+per episode), ``humans``, ``robots``, ``robots/heading``, ``goals`` (crosses), ``lidar`` (hit
+points), ``attention`` (edges robot -> kept entity, coloured and thickened by weight). Colours
+are :mod:`hamron.palette`'s. Nothing here knows about training: the sandbox draws with it too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import rerun as rr
+
+from hamron import palette
+from hamron.sim.detection import node_positions
+from hamron.sim.lidar import lidar_points
+
+OPAQUE, FAINT = 255, 60  # alpha of active and of inactive (removed) robots
+EDGE_ALPHA = (90, 255)  # alpha of an attention edge at weight 0 and 1
+GOAL_HALF = 0.15  # m: half size of a goal cross
+LIDAR_POINT_RADIUS = 0.03  # m
+WALL_RADIUS = 0.03  # m
+EDGE_RADIUS = (0.01, 0.05)  # m: at weight 0 and 1
+
+
+def _rgba(color: tuple[int, int, int], alpha: int = OPAQUE) -> tuple[int, int, int, int]:
+    return (*color, alpha)
+
+
+@dataclass
+class WorldFrame:
+    """Everything drawn for one frame of one environment, world frame (m)."""
+
+    walls: np.ndarray  # [W, 4] segments (x1, y1, x2, y2)
+    obstacles: np.ndarray  # [O, 3] circles (x, y, r)
+    human_pos: np.ndarray  # [H, 2]
+    human_radius: np.ndarray  # [H]
+    robot_pos: np.ndarray  # [R, 2]
+    robot_radius: np.ndarray  # [R]
+    robot_yaw: np.ndarray  # [R] rad
+    robot_active: np.ndarray  # [R] bool
+    robot_goal: np.ndarray  # [R, 2]
+    lidar_hits: np.ndarray  # [M, 2] end points of the rays of active robots that hit something
+    edges: np.ndarray  # [K, 2, 2] attention edges: observer robot -> kept entity
+    edge_weight: np.ndarray  # [K] attention weight (1 when only a keep mask was given)
+    edge_robot: np.ndarray  # [K] int: the observer robot of each edge
+
+    @classmethod
+    def from_state(
+        cls,
+        sim,
+        state,
+        env: int,
+        lidar: np.ndarray | None,
+        attention: np.ndarray | None = None,
+        keep: np.ndarray | None = None,
+    ) -> WorldFrame:
+        """Frame of environment ``env`` of a ``Simulator`` ``state``.
+
+        Args:
+            lidar: ``[R, n]`` ranges (``obs.lidar[env]``); rays at ``max_range`` did not hit and are
+                not drawn. None: no LiDAR.
+            attention: ``[R, N]`` weight of each node of each robot's graph (node order as in
+                ``observation``; node 0 is the ego robot and gets no edge).
+            keep: ``[R, N]`` bool, the nodes each robot keeps; None: nodes with attention > 0.
+                Dropped nodes get no edge. Edges to inactive robots are left out.
+        """
+        e = int(env)
+        if not 0 <= e < state.num_envs:
+            raise IndexError(f"env {env} out of range for {state.num_envs} environments")
+        R, N = sim.R, sim.N
+        pos = np.array(state.robot_pos[e], np.float64)
+        yaw = np.array(state.robot_yaw[e], np.float64)
+        active = np.array(state.robot_active[e], bool)
+        human_pos = np.array(state.human_pos[e], np.float64)
+
+        hits = np.zeros((0, 2))
+        if lidar is not None:
+            ranges = np.asarray(lidar, np.float64)
+            if ranges.shape != (R, len(sim.ray_angles)):
+                raise ValueError(f"lidar: expected shape {(R, len(sim.ray_angles))}, got {ranges.shape}")
+            pts = lidar_points(pos[active], yaw[active], ranges[active], sim.ray_angles)  # [Ra, n, 2]
+            hit = ranges[active] < sim.cfg.lidar.max_range * (1.0 - 1e-6)
+            hits = pts[hit]
+
+        edges, weight, observer = np.zeros((0, 2, 2)), np.zeros(0), np.zeros(0, np.int64)
+        if attention is not None or keep is not None:
+            att = None if attention is None else np.asarray(attention, np.float64)
+            if att is not None and att.shape != (R, N):
+                raise ValueError(f"attention: expected shape {(R, N)}, got {att.shape}")
+            kept = (att > 0) if keep is None else np.asarray(keep, bool)
+            if kept.shape != (R, N):
+                raise ValueError(f"keep: expected shape {(R, N)}, got {kept.shape}")
+            kind, index = sim.node_table  # [R, N] each: 0 ego, 1 robot, 2 human; entity index
+            target = node_positions(kind, index, pos, human_pos)
+            exists = np.ones((R, N), bool)
+            exists[kind == 1] = active[index[kind == 1]]
+            sel = kept & exists & active[:, None]
+            sel[:, 0] = False  # the ego node
+            i, n = np.nonzero(sel)
+            edges = np.stack([pos[i], target[i, n]], axis=1)
+            weight = np.ones(len(i)) if att is None else np.nan_to_num(att[i, n], nan=0.0, posinf=1.0, neginf=0.0)
+            observer = i.astype(np.int64)
+
+        return cls(
+            walls=np.array(state.walls[e], np.float64),
+            obstacles=np.array(state.obstacles[e], np.float64),
+            human_pos=human_pos,
+            human_radius=np.array(state.human_radius[e], np.float64),
+            robot_pos=pos,
+            robot_radius=np.array(state.robot_radius[e], np.float64),
+            robot_yaw=yaw,
+            robot_active=active,
+            robot_goal=np.array(state.robot_goal[e], np.float64),
+            lidar_hits=hits,
+            edges=edges,
+            edge_weight=weight,
+            edge_robot=observer,
+        )
+
+
+
+def _edge_style(weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Attention weights ``[K]`` -> RGBA colours ``[K, 4]`` uint8 and line radii ``[K]`` (m)."""
+    w = np.clip(weight, 0.0, 1.0)
+    alpha = EDGE_ALPHA[0] + (EDGE_ALPHA[1] - EDGE_ALPHA[0]) * w
+    colors = np.rint(np.concatenate([palette.edge_color(w), alpha[:, None]], axis=1)).astype(np.uint8)
+    radii = EDGE_RADIUS[0] + (EDGE_RADIUS[1] - EDGE_RADIUS[0]) * w
+    return colors, radii
+
+
+def static_archetypes(frame: WorldFrame) -> dict[str, object]:
+    """Entity name -> archetype of what stays put for a whole episode (log them ``static``)."""
+    return {
+        "walls": rr.LineStrips2D(frame.walls.reshape(-1, 2, 2), radii=WALL_RADIUS, colors=_rgba(palette.WALL), draw_order=10.0),
+        "obstacles": rr.Points2D(
+            frame.obstacles[:, :2], radii=frame.obstacles[:, 2], colors=_rgba(palette.OBSTACLE), draw_order=20.0
+        ),
+    }
+
+
+def frame_archetypes(frame: WorldFrame) -> dict[str, object]:
+    """Entity name -> archetype of what moves (log them at the frame's time)."""
+    R = len(frame.robot_pos)
+    robot_colors = np.where(frame.robot_active[:, None], _rgba(palette.ROBOT), _rgba(palette.ROBOT, FAINT)).astype(np.uint8)
+    heading = np.stack([np.cos(frame.robot_yaw), np.sin(frame.robot_yaw)], -1) * (1.5 * frame.robot_radius[:, None])
+    d = GOAL_HALF
+    g = frame.robot_goal
+    crosses = np.concatenate(
+        [np.stack([g + (-d, -d), g + (d, d)], 1), np.stack([g + (-d, d), g + (d, -d)], 1)]
+    )  # [2R, 2, 2]
+    edge_colors, edge_radii = _edge_style(frame.edge_weight)
+    return {
+        "humans": rr.Points2D(frame.human_pos, radii=frame.human_radius, colors=_rgba(palette.HUMAN), draw_order=50.0),
+        "robots": rr.Points2D(
+            frame.robot_pos,
+            radii=frame.robot_radius,
+            colors=robot_colors,
+            labels=[f"r{i}" for i in range(R)],
+            show_labels=False,
+            draw_order=60.0,
+        ),  # fmt: skip
+        "robots/heading": rr.Arrows2D(
+            origins=frame.robot_pos, vectors=heading, colors=_rgba(palette.HEADING), radii=0.02, draw_order=61.0
+        ),
+        "goals": rr.LineStrips2D(
+            crosses, radii=0.03, colors=np.concatenate([robot_colors, robot_colors]), draw_order=55.0
+        ),
+        "lidar": rr.Points2D(frame.lidar_hits, radii=LIDAR_POINT_RADIUS, colors=_rgba(palette.RAY_HIT), draw_order=40.0),
+        "attention": rr.LineStrips2D(frame.edges, radii=edge_radii, colors=edge_colors, draw_order=30.0),
+    }

@@ -1,0 +1,1 @@
+"""The sandbox's landing page, installed as package data (``hamron_app.static``)."""
