@@ -68,7 +68,15 @@ def test_installed_cli_finds_shipped_scenario_and_checkpoint_by_name(installed, 
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
     assert out["scenario"] == "paper_default" and out["robots"] == 3 and out["robot_episodes"] == 6
-    assert 0.0 <= out["metrics"]["success"]["mean"] <= 1.0 and out["metrics"]["success"]["n"] == 6
+    # The installed package computes what the source tree computes, to the last digit.
+    from hamron.evaluate import evaluate
+    from hamron.policy.registry import load_policy
+    from hamron.sim.metrics import metrics_to_json
+    from hamron.sim.scenario import load_scenario
+
+    sc = load_scenario("paper_default").with_robots(3)
+    log = evaluate(load_policy("hamron_paper_default_3r", sc.sim), sc, episodes=2, seed=0)
+    assert out["metrics"] == json.loads(json.dumps(metrics_to_json(log.summary())))
     # The user's own scenario in the workspace (here the working directory) is found by name too,
     # and an unknown name lists what is known.
     (tmp_path / "scenarios").mkdir()

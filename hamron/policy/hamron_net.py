@@ -173,7 +173,7 @@ class LidarEncoder(nn.Module):
     """``[M, n_rays]`` ranges (m) -> ``[M, lidar_features]``: 4 strided 1D convs, ReLU, linear.
 
     The 1D convs are run as ``(1, k)`` 2D convs in channels-last layout: oneDNN's kernels for
-    that layout were 2-3x faster on our CPUs than ``Conv1d`` (forward and backward).
+    that layout beat ``Conv1d`` on CPU, forward and backward (``docs/performance.md``).
     """
 
     def __init__(self, cfg: HamronNetConfig):
@@ -343,7 +343,7 @@ class HamronNet(nn.Module):
 
         # GAT 1: every node i attends over the visible nodes j. Scores are laid out
         # [M, N_j, N_i] and normalised over dim 1: softmax over a short last axis vectorises
-        # badly on CPU (3x slower here). Heads are column slices, which BLAS takes as they are.
+        # badly on CPU (docs/performance.md). Heads are column slices, which BLAS takes as they are.
         q, k, v = self.q1(x), self.k1(x), self.v1(x)  # [M, N, D] each
         key_bias = torch.where(mask, 0.0, float("-inf")).unsqueeze(-1)  # [M, N_j, 1]
         msgs, attention = [], 0.0
