@@ -128,6 +128,8 @@ class CheckpointEntry(BaseModel):
     modified: float = Field(description="(s since the epoch)")
     learned: bool
     shipped: bool = Field(description="Comes with hamron (read-only); else the workspace's own.")
+    readable: bool = Field(True, description="The file loads as a hamron checkpoint; a robot can run it.")
+    error: str | None = Field(None, description="Why the file cannot be used (when not readable).")
 
 
 class RecordingEntry(BaseModel):
