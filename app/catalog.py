@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from hamron.policy.baselines import BASELINE_NAMES
+from hamron.policy.checkpoint import checkpoint_problem
 from hamron.sim.scenario import Scenario, ScenarioError, check_name, load_scenario, save_scenario
 from hamron.workspace import Entry, Workspace, checkpoint_entries
 
@@ -32,6 +33,9 @@ class Catalog:
     def __init__(self, workspace: Workspace | os.PathLike | str | None = None):
         """``workspace``: a :class:`Workspace` or its folder (default: the current folder)."""
         self.workspace = workspace if isinstance(workspace, Workspace) else Workspace.at(workspace)
+        # Reading a checkpoint costs milliseconds per listing: keep each file's verdict until it
+        # changes. path -> ((mtime_ns, size), why it is unusable or None)
+        self._checkpoint_verdicts: dict[Path, tuple[tuple[int, int], str | None]] = {}
 
     @property
     def runs_dir(self) -> Path:
@@ -103,17 +107,46 @@ class Catalog:
         """Checkpoints holding a policy export: name -> ``.../NAME/policy.pt``."""
         return {n: e.path for n, e in self.checkpoint_entries().items()}
 
+    def checkpoint_problem(self, path: Path) -> str | None:
+        """Why the checkpoint file ``path`` cannot give a policy (one line), or None when it can;
+        read once per version of the file (its mtime and size)."""
+        try:
+            st = path.stat()
+        except OSError as e:
+            return f"{path}: {e.strerror or e}"
+        stamp = (st.st_mtime_ns, st.st_size)
+        known = self._checkpoint_verdicts.get(path)
+        if known is not None and known[0] == stamp:
+            return known[1]
+        problem = checkpoint_problem(path)
+        self._checkpoint_verdicts[path] = (stamp, problem)
+        return problem
+
+    def readable_checkpoint_paths(self) -> dict[str, Path]:
+        """The checkpoints a robot can run (the unreadable ones left out)."""
+        return {n: p for n, p in self.checkpoint_paths().items() if self.checkpoint_problem(p) is None}
+
+    def unreadable_checkpoints(self) -> dict[str, str]:
+        """name -> why, for the checkpoints that cannot be loaded (truncated, foreign, old format)."""
+        found = {n: self.checkpoint_problem(p) for n, p in self.checkpoint_paths().items()}
+        return {n: why for n, why in found.items() if why is not None}
+
     def checkpoints(self) -> list[dict]:
         out = []
         for name, e in self.checkpoint_entries().items():
             st = e.path.stat()
-            out.append({"name": name, "path": str(e.path), "size_bytes": st.st_size, "modified": st.st_mtime, "learned": True, "shipped": e.shipped})
+            problem = self.checkpoint_problem(e.path)
+            out.append({
+                "name": name, "path": str(e.path), "size_bytes": st.st_size, "modified": st.st_mtime, "learned": True,
+                "shipped": e.shipped, "readable": problem is None, "error": problem,
+            })  # fmt: skip
         return out
 
     def best_checkpoint(self) -> str | None:
         """The checkpoint the sandbox opens with: a checkpoint named ``hamron*`` first (the
-        newest if several), else the newest checkpoint; None when there is none."""
-        paths = self.checkpoint_paths()
+        newest if several), else the newest checkpoint; unreadable ones are skipped; None when
+        there is none."""
+        paths = self.readable_checkpoint_paths()
         if not paths:
             return None
         hamron = [n for n in paths if n.lower().startswith("hamron")]
@@ -121,8 +154,8 @@ class Catalog:
         return max(pool, key=lambda n: (paths[n].stat().st_mtime, n))
 
     def policy_names(self) -> list[str]:
-        """Every policy a robot can run: the non-learned baselines, then the checkpoints."""
-        return [*BASELINE_NAMES, *(n for n in self.checkpoint_paths() if n not in BASELINE_NAMES)]
+        """Every policy a robot can run: the non-learned baselines, then the readable checkpoints."""
+        return [*BASELINE_NAMES, *(n for n in self.readable_checkpoint_paths() if n not in BASELINE_NAMES)]
 
     def resolve_policy(self, spec: str) -> tuple[str, str]:
         """``spec`` (a baseline name or a checkpoint name) -> (name, what ``load_policy`` takes).

@@ -22,7 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--policy", default=None, help="policy of every robot: straight, social_force, orca or a checkpoint name (default: the best checkpoint)")
     s.add_argument("--workspace", default=None, metavar="DIR", help="folder of your scenarios/, checkpoints/, runs/ and recordings/ (default: the current folder)")
     s.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only; any other address makes writes need a token)")
+    s.add_argument("--token", default=None, help="token that write requests must carry (Authorization: Bearer TOKEN); default: a random one when --host is not a loopback address")
     s.add_argument("--port", type=int, default=8000, help="port of the API and landing page")
     s.add_argument("--viser-port", type=int, default=8080, help="port of the viser scene (the next free one if taken)")
     s.add_argument("--play", action="store_true", help="start playing at once")
@@ -35,6 +36,18 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--seed", type=int, default=0)
     sh.add_argument("--all-robots", action="store_true", help="overlays for every robot, not only the selected one")
     return p
+
+
+def exposure_warning(host: str, port: int, viser_port: int) -> str:
+    bar = "!" * 78
+    return "\n".join([
+        bar,
+        f"WARNING: bound to {host}: the scene (port {viser_port}) and the API (port {port}) are reachable",
+        "from the network, not only from this machine. API writes need the token printed below;",
+        "the viser scene has no authentication: anyone who reaches it can watch and edit the scene.",
+        "Use --host 127.0.0.1 (the default) to keep the sandbox to this machine.",
+        bar,
+    ])  # fmt: skip
 
 
 def cmd_screenshot(args) -> int:
@@ -55,17 +68,24 @@ def cmd_serve(args) -> int:
 
     from hamron.sim.scenario import ScenarioError
 
+    from .auth import is_loopback, new_token
     from .server import create_app
 
     torch.set_num_threads(1)  # small batches: one thread is faster on a busy CPU
+    exposed = not is_loopback(args.host)
+    token = args.token or (new_token() if exposed else None)
     try:
         app = create_app(
             args.scenario, policy=args.policy, seed=args.seed, host=args.host, viser_port=args.viser_port,
-            workspace=args.workspace, autoplay=args.play,
+            workspace=args.workspace, autoplay=args.play, token=token,
         )  # fmt: skip
     except (ScenarioError, ValueError, KeyError) as e:
         print(f"hamron-viz: {e}", file=sys.stderr)
         return 2
+    if exposed:
+        print(exposure_warning(args.host, args.port, args.viser_port), file=sys.stderr, flush=True)
+    if token is not None:
+        print(f"hamron sandbox: write requests need the header  Authorization: Bearer {token}", flush=True)
 
     config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning")
     server = uvicorn.Server(config)

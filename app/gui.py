@@ -270,6 +270,7 @@ class SandboxGui:
             self.policy = gui.add_dropdown("Policy", options=names, initial_value=first)
             self.apply_to = gui.add_dropdown("Apply to", options=["all robots", "selected robot"], initial_value="all robots")
             gui.add_button("Apply policy", icon=viser.Icon.ROBOT).on_click(self._apply_policy)
+            self.checkpoint_md = gui.add_markdown(unreadable_text(cat.unreadable_checkpoints()))
             self.metrics_md = gui.add_markdown("")
             z = np.zeros(2)
             self.plot = gui.add_uplot(
@@ -455,9 +456,20 @@ class SandboxGui:
         names = self.sb.catalog.policy_names()
         if list(self.policy.options) != names:
             self.policy.options = names
+        text = unreadable_text(self.sb.catalog.unreadable_checkpoints())
+        if self.checkpoint_md.content != text:
+            self.checkpoint_md.content = text
         files = self.sb.catalog.scenario_names() or ["(none)"]
         if list(self.load_dd.options) != files:
             self.load_dd.options = files
 
 
-__all__ = ["EditorTools", "SandboxGui", "TOOLS"]
+def unreadable_text(problems: dict[str, str]) -> str:
+    """The note under the policy dropdown on checkpoints left out of it ('' when none)."""
+    if not problems:
+        return ""
+    rows = "\n".join(f"- **{name}**: {why}" for name, why in problems.items())
+    return f"Checkpoints that cannot be loaded (not in the list):\n{rows}"
+
+
+__all__ = ["EditorTools", "SandboxGui", "TOOLS", "unreadable_text"]

@@ -144,6 +144,27 @@ class Policies(BaseModel):
     best: str = Field(description="The policy the sandbox opens with.")
 
 
+# -------------------------------------------------------------------------------- errors
+class Problem(BaseModel):
+    """A refusal that names no field (404: nothing by that name; 409: the item cannot change)."""
+
+    detail: str
+
+
+class ValidationIssue(BaseModel):
+    loc: list[str | int] = Field(description="Where: 'body', 'path' or 'query', then the field's path.")
+    msg: str
+    type: str = Field(description="The kind of error ('finite_number', 'value_error', ...).")
+    input: Any = Field(None, description="The refused value, when short; NaN and infinities as the strings 'NaN', 'Infinity', '-Infinity'.")
+    ctx: dict[str, Any] | None = Field(None, description="The rule's parameters (a bound, a pattern).")
+
+
+class ValidationProblem(BaseModel):
+    """A 422: the request names fields that are missing, of the wrong type or out of range."""
+
+    detail: list[ValidationIssue]
+
+
 # ------------------------------------------------------------------------------- changes
 class PolicySet(BaseModel):
     robot: int | Literal["all"] = Field(description="The robot index, or 'all'.")
@@ -168,12 +189,14 @@ class EntityPlaced(BaseModel):
 
 
 class EntityDeleted(BaseModel):
-    deleted: tuple[str, int]
+    # A list, not tuple[str, int]: schemathesis cannot read a mixed-type prefixItems (same JSON).
+    deleted: list[str | int] = Field(min_length=2, max_length=2, description="[kind, index] of the entity deleted.")
     scenario: dict[str, Any]
 
 
 __all__ = [
     "CheckpointEntry", "EntityDeleted", "EntityPlaced", "Finite", "HumanState", "Info", "LiveMetrics",
-    "ObstacleState", "Policies", "PolicySet", "RecordingEntry", "RobotState", "ScenarioDeleted",
-    "ScenarioEntry", "ScenarioSaved", "Stepped", "Totals", "WallState", "WorldState",
+    "ObstacleState", "Policies", "PolicySet", "Problem", "RecordingEntry", "RobotState", "ScenarioDeleted",
+    "ScenarioEntry", "ScenarioSaved", "Stepped", "Totals", "ValidationIssue", "ValidationProblem", "WallState",
+    "WorldState",
 ]  # fmt: skip

@@ -4,23 +4,28 @@ tick thread. ``create_app(...)`` builds it; ``hamron-viz serve`` runs it under u
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Literal
 
-from fastapi import Body, FastAPI, HTTPException, Response
+from fastapi import Body, Depends, FastAPI, HTTPException, Request, Response
+from fastapi import Path as PathParam
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 
 from hamron.policy.checkpoint import CheckpointError
 from hamron.shipped import package_dir
+from hamron.sim.config import SEED_MAX
 from hamron.sim.scenario import Scenario, ScenarioError, check_name
 from hamron.workspace import Workspace
 
 from . import editor
+from .auth import WriteGuard
 from .catalog import DEFAULT_SCENARIO, Catalog, ReadOnlyError
 from .editor import EditError
 from .sandbox import Sandbox
@@ -32,11 +37,13 @@ from .schema import (
     Info,
     Policies,
     PolicySet,
+    Problem,
     RecordingEntry,
     ScenarioDeleted,
     ScenarioEntry,
     ScenarioSaved,
     Stepped,
+    ValidationProblem,
     WorldState,
 )
 
@@ -46,11 +53,14 @@ CHECKPOINT_REFRESH_S = 5.0
 
 # ------------------------------------------------------------------------------ bodies
 class _Body(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN or inf: a 422 naming the field
+
+
+Seed = Annotated[int, Field(ge=0, le=SEED_MAX)]
 
 
 class PolicyIn(_Body):
-    robot: int | Literal["all"] = Field("all", description="A robot index, or 'all'.")
+    robot: Annotated[int, Field(ge=0)] | Literal["all"] = Field("all", description="A robot index, or 'all'.")
     policy: str = Field(description="'straight', 'social_force', 'orca' or a checkpoint name (GET /api/checkpoints).")
 
 
@@ -59,7 +69,7 @@ class StepIn(_Body):
 
 
 class ResetIn(_Body):
-    seed: int | None = Field(None, description="Seed of the new episode (default: the current seed).")
+    seed: Seed | None = Field(None, description="Seed of the new episode (default: the current seed).")
 
 
 class SettingsIn(_Body):
@@ -69,7 +79,7 @@ class SettingsIn(_Body):
 
 
 class LoadIn(_Body):
-    name: str = Field(description="A scenario in the scenarios folder.")
+    name: str = Field(max_length=64, description="A scenario in the scenarios folder.")
 
 
 class ObstacleIn(_Body):
@@ -92,6 +102,47 @@ class WallIn(_Body):
 
 
 EntityIn = Annotated[ObstacleIn | AgentIn | WallIn, Field(discriminator="kind")]
+
+
+ERROR_SHAPES = {
+    400: (Problem, "The body cannot be read (not UTF-8 JSON)"),
+    404: (Problem, "Nothing by that name"),
+    409: (Problem, "The item cannot be changed (shipped, or the world refuses)"),
+    422: (ValidationProblem, "Refused: the fields named in detail"),
+    401: (Problem, "A write without the token (only on a server with one: app/auth.py)"),
+}
+
+
+def errors(*codes: int) -> dict[int, dict]:
+    """The documented error responses of a route, so that a client (and the schema fuzzing test)
+    can check their shapes: 400, 404 and 409 carry a message, 422 the fields refused."""
+    return {c: {"model": ERROR_SHAPES[c][0], "description": ERROR_SHAPES[c][1]} for c in codes}
+
+
+NON_FINITE = {math.inf: "Infinity", -math.inf: "-Infinity"}
+
+
+def json_safe(value):
+    """``value`` as JSON can hold it: NaN and infinities as strings, bytes decoded, any other
+    object as its text. A refused request is echoed in its 422, and what it sent may be none of
+    these (Starlette's JSON parser reads ``NaN``; a body need not be UTF-8)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return NON_FINITE.get(value, "NaN")
+    if value is None or isinstance(value, (str, int, float)):
+        return value
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, (bytes, bytearray)):
+        return bytes(value).decode("utf-8", errors="replace")
+    return str(value)
+
+
+async def refused_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """FastAPI's 422, always encodable (its own handler fails on a non-finite number in the echo)."""
+    keys = ("loc", "msg", "type", "input", "ctx")
+    return JSONResponse(status_code=422, content={"detail": [{k: json_safe(e[k]) for k in keys if k in e} for e in exc.errors()]})
 
 
 def unprocessable(loc: list, msg: str) -> HTTPException:
@@ -150,13 +201,15 @@ def create_app(
     overlays: Overlays | None = None,
     tick: bool = True,
     autoplay: bool = False,
+    token: str | None = None,
 ) -> FastAPI:
     """The sandbox app. ``scenario``: a name, a JSON file or a Scenario; ``policy``: the policy of
     every robot (default: the best checkpoint, see :meth:`Catalog.best_checkpoint`);
     ``workspace``: the folder of the user's scenarios, checkpoints, runs and recordings (default:
     the current folder), beside the shipped, read-only ones. The viser server
     (``viser_host`` defaults to ``host``) starts in the lifespan, as does the tick thread
-    (``tick=False`` leaves stepping to the API, for tests)."""
+    (``tick=False`` leaves stepping to the API, for tests). With a ``token``, API requests that
+    write need ``Authorization: Bearer TOKEN`` (``app/auth.py``); reads stay open."""
     cat = Catalog(workspace)
     sb = Sandbox(cat.load_scenario(scenario), catalog=cat, policy=policy, seed=seed)
 
@@ -195,9 +248,13 @@ def create_app(
         description="Scenarios, checkpoints, recordings and the live simulation of the hamron sandbox.",
         version="0.1.0",
         lifespan=lifespan,
+        exception_handlers={RequestValidationError: refused_request},
+        dependencies=[Depends(WriteGuard(token))],  # writes need ``token`` when one is set (app/auth.py)
+        responses=errors(401) if token else None,
     )
     app.state.sandbox = sb
     app.state.catalog = cat
+    app.state.token = token
     app.state.host = host
     app.state.viser_host = viser_host or host
 
@@ -226,19 +283,19 @@ def create_app(
     def scenarios() -> list[ScenarioEntry]:
         return [ScenarioEntry.model_validate(e) for e in cat.scenarios()]
 
-    @app.get("/api/scenarios/{name}", summary="One scenario file")
+    @app.get("/api/scenarios/{name}", summary="One scenario file", responses=errors(404, 409, 422))
     def get_scenario(name: str) -> dict:
         entry = cat.scenario_entry(_name(name))
         if entry is None:
             raise HTTPException(404, f"unknown scenario {name!r}")
         try:
             return cat.load_scenario(entry.path).model_dump(mode="json")
-        except ScenarioError as e:
-            raise HTTPException(500, str(e)) from None
+        except ScenarioError as e:  # a file edited by hand: it is there, but no scenario
+            raise HTTPException(409, str(e)) from None
 
     @app.put(
         "/api/scenarios/{name}", summary="Write a scenario file in the workspace (atomic; shipped names are refused)", status_code=200,
-        responses={201: {"model": ScenarioSaved, "description": "A new file"}},
+        responses={201: {"model": ScenarioSaved, "description": "A new file"}, **errors(400, 409, 422)},
     )  # fmt: skip
     def put_scenario(
         name: str,
@@ -260,7 +317,7 @@ def create_app(
         response.status_code = 201 if created else 200
         return ScenarioSaved(name=name, path=str(path), created=created)
 
-    @app.delete("/api/scenarios/{name}", summary="Delete a scenario file of the workspace (shipped ones are refused)")
+    @app.delete("/api/scenarios/{name}", summary="Delete a scenario file of the workspace (shipped ones are refused)", responses=errors(404, 409, 422))
     def delete_scenario(name: str) -> ScenarioDeleted:
         try:
             cat.delete_scenario(_name(name))
@@ -274,7 +331,7 @@ def create_app(
     def live_scenario() -> dict:
         return sb.scenario.model_dump(mode="json")  # scenarios are replaced, never changed: no lock needed
 
-    @app.post("/api/scenario/load", summary="Load a scenario file into the sandbox")
+    @app.post("/api/scenario/load", summary="Load a scenario file into the sandbox", responses=errors(400, 404, 422))
     def load_live(body: LoadIn) -> WorldState:
         _name_in_body(body.name)
         entry = cat.scenario_entry(body.name)
@@ -310,7 +367,7 @@ def create_app(
     def state() -> WorldState:
         return sb.world_state()
 
-    @app.post("/api/sim/play", summary="Start playback")
+    @app.post("/api/sim/play", summary="Start playback", responses=errors(422))
     def play() -> WorldState:
         try:
             sb.play()
@@ -323,12 +380,12 @@ def create_app(
         sb.pause()
         return sb.world_state()
 
-    @app.post("/api/sim/step", summary="Advance the simulation")
+    @app.post("/api/sim/step", summary="Advance the simulation", responses=errors(400, 422))
     def step(body: Annotated[StepIn | None, Body()] = None) -> Stepped:
         n = sb.step((body or StepIn()).steps)
         return Stepped(**dict(sb.world_state()), stepped=n)
 
-    @app.post("/api/sim/reset", summary="Start the episode again")
+    @app.post("/api/sim/reset", summary="Start the episode again", responses=errors(400, 422))
     def reset(body: Annotated[ResetIn | None, Body()] = None) -> WorldState:
         try:
             sb.reset((body or ResetIn()).seed)
@@ -336,7 +393,7 @@ def create_app(
             raise unprocessable(["body", "seed"], str(e)) from None
         return sb.world_state()
 
-    @app.post("/api/sim/settings", summary="Playback speed, looping, selected robot")
+    @app.post("/api/sim/settings", summary="Playback speed, looping, selected robot", responses=errors(400, 422))
     def settings(body: SettingsIn) -> WorldState:
         if body.selected is not None:
             try:
@@ -349,7 +406,7 @@ def create_app(
             sb.set_loop(body.loop)
         return sb.world_state()
 
-    @app.post("/api/policy", summary="Set the policy of one robot or of all")
+    @app.post("/api/policy", summary="Set the policy of one robot or of all", responses=errors(400, 422))
     def set_policy(body: PolicyIn) -> PolicySet:
         robot = None if body.robot == "all" else body.robot
         try:
@@ -363,7 +420,7 @@ def create_app(
         return PolicySet(robot=body.robot, policy=name, policies=list(sb.policy_specs))
 
     # ----------------------------------------------------------------- editing
-    @app.post("/api/entities", summary="Place an entity (as the editor does)", status_code=201)
+    @app.post("/api/entities", summary="Place an entity (as the editor does)", status_code=201, responses=errors(400, 422))
     def add_entity(body: Annotated[EntityIn, Body()]) -> EntityPlaced:
         try:
             if body.kind == "obstacle":
@@ -380,8 +437,8 @@ def create_app(
             raise unprocessable(["body"], str(e)) from None
         return EntityPlaced(kind=body.kind, index=index, scenario=sc.model_dump(mode="json"))
 
-    @app.delete("/api/entities/{kind}/{index}", summary="Delete an entity of the live scenario")
-    def delete_entity(kind: Literal["obstacle", "wall", "human", "robot"], index: int) -> EntityDeleted:
+    @app.delete("/api/entities/{kind}/{index}", summary="Delete an entity of the live scenario", responses=errors(404, 409, 422))
+    def delete_entity(kind: Literal["obstacle", "wall", "human", "robot"], index: Annotated[int, PathParam(ge=0)]) -> EntityDeleted:
         try:
             editor.entity_point(sb.editable_scenario(), (kind, index))
         except EditError as e:
@@ -392,7 +449,7 @@ def create_app(
             raise HTTPException(409, str(e)) from None
         return EntityDeleted(deleted=(kind, index), scenario=sc.model_dump(mode="json"))
 
-    @app.post("/api/scenario/randomise", summary="A new random draw from the generation parameters")
+    @app.post("/api/scenario/randomise", summary="A new random draw from the generation parameters", responses=errors(400, 422))
     def randomise(body: Annotated[ResetIn | None, Body()] = None) -> WorldState:
         try:
             sb.randomise((body or ResetIn()).seed)

@@ -81,6 +81,17 @@ def cmd_scenario_show(args) -> int:
     return 0
 
 
+def cmd_checkpoint_convert(args) -> int:
+    from hamron.policy.checkpoint import FORMAT_VERSION, convert_checkpoint
+
+    path, converted = convert_checkpoint(Path(args.old), None if args.new is None else Path(args.new))
+    if converted:
+        print(f"wrote {path} (checkpoint format {FORMAT_VERSION}: tensors and plain data, loads without unpickling code)")
+    else:
+        print(f"{args.old} is already in checkpoint format {FORMAT_VERSION}" + ("" if path == Path(args.old) else f"; copied to {path}"))
+    return 0
+
+
 def add_workspace_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workspace", default=None, metavar="DIR",
@@ -116,6 +127,20 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--seed", type=int, default=0)
     sh.set_defaults(func=cmd_scenario_show)
 
+    ck = sub.add_parser("checkpoint", help="convert a checkpoint of an older hamron")
+    cks = ck.add_subparsers(dest="checkpoint_command", required=True)
+    cv = cks.add_parser(
+        "convert",
+        help="rewrite an old (format 1) checkpoint in the safe format",
+        description="Rewrite a checkpoint written by an older hamron (format 1, with pickled numpy arrays) in the"
+        " current format, which holds only tensors and plain data and loads without unpickling code. This is the"
+        " one command that unpickles an old file, and unpickling can run code hidden in it: convert only files"
+        " you trust.",
+    )  # fmt: skip
+    cv.add_argument("old", metavar="OLD", help="the old checkpoint: a policy.pt or checkpoint.pt file, or its folder")
+    cv.add_argument("new", metavar="NEW", nargs="?", default=None, help="where to write the converted file (default: over OLD)")
+    cv.set_defaults(func=cmd_checkpoint_convert)
+
     add_train_parser(sub)
     add_export_parser(sub)
 
@@ -132,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, GenerationError, ValueError) as e:
         print(f"hamron: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a file that could not be written (disk full, read-only folder)
+        print(f"hamron: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -68,3 +68,48 @@ def test_workspace_scenarios_and_checkpoints_are_found_by_name(tmp_path, capsys,
     mine = json.loads(capsys.readouterr().out)
     assert main([*args, "--policy", "hamron_paper_default_3r"]) == 0
     assert mine["metrics"] == json.loads(capsys.readouterr().out)["metrics"]  # the same weights
+
+
+def test_an_unreadable_checkpoint_is_a_one_line_error(tmp_path, capsys):
+    good = (REPO / "checkpoints/hamron_paper_default_3r/policy.pt").read_bytes()
+    cases = {"truncated.pt": good[: len(good) // 2], "junk.pt": b"\x00\x01 not torch", "empty.pt": b""}
+    for name, content in cases.items():
+        (tmp_path / name).write_bytes(content)
+        assert main(["simulate", "--policy", str(tmp_path / name), "--episodes", "1"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"hamron: error: {tmp_path / name}: not a readable checkpoint") and err.count("\n") == 1, err
+
+
+def test_an_old_checkpoint_is_refused_then_converted_by_one_command(tmp_path, capsys):
+    import torch
+
+    from hamron.policy.checkpoint import UNSAFE_FORMAT_VERSION, read_checkpoint
+
+    shipped = REPO / "checkpoints/hamron_paper_default_3r/policy.pt"
+    old = tmp_path / "checkpoints/old/policy.pt"
+    old.parent.mkdir(parents=True)
+    torch.save({**read_checkpoint(shipped), "format_version": UNSAFE_FORMAT_VERSION, "extra": torch.zeros(1).numpy()}, old)
+    args = ["simulate", "--scenario", "open_crossing", "--episodes", "1", "--json", "--workspace", str(tmp_path)]
+    assert main([*args, "--policy", "old"]) == 2
+    err = capsys.readouterr().err
+    assert f"hamron checkpoint convert {old}" in err and err.count("\n") == 1
+    new = tmp_path / "checkpoints/new/policy.pt"
+    assert main(["checkpoint", "convert", str(old), str(new)]) == 0
+    assert f"wrote {new}" in capsys.readouterr().out
+    assert torch.load(new, weights_only=True)["extra"]["dtype"] == "<f4"  # the array in its safe form
+    assert main(["checkpoint", "convert", str(old)]) == 0  # in place
+    assert main(["checkpoint", "convert", str(old)]) == 0
+    assert "already in checkpoint format 2" in capsys.readouterr().out
+    assert main([*args, "--policy", "old"]) == 0
+    converted = json.loads(capsys.readouterr().out)["metrics"]
+    assert main([*args, "--policy", "hamron_paper_default_3r"]) == 0
+    assert converted == json.loads(capsys.readouterr().out)["metrics"]  # the same weights
+    assert main(["checkpoint", "convert", str(tmp_path / "nothing.pt")]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
+
+
+def test_convert_help_says_it_unpickles(capsys):
+    with pytest.raises(SystemExit):
+        main(["checkpoint", "convert", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "the one command that unpickles an old file" in out and "convert only files you trust" in out

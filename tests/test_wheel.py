@@ -36,6 +36,12 @@ def installed(tmp_path_factory) -> Path:
     return target
 
 
+SIMULATE = (
+    "-m", "hamron.cli", "simulate", "--scenario", "paper_default",
+    "--policy", "hamron_paper_default_3r", "--robots", "3", "--episodes", "2", "--seed", "0", "--json",
+)  # fmt: skip
+
+
 def run_installed(target: Path, cwd: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     env = os.environ | {"PYTHONPATH": str(target), "OMP_WAIT_POLICY": "PASSIVE"}
     return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
@@ -61,22 +67,17 @@ def test_installed_cli_finds_shipped_scenario_and_checkpoint_by_name(installed, 
     where = run_installed(installed, tmp_path, "-c", "import hamron, hamron.shipped as s; print(hamron.__file__); print(s.scenario_dir())")
     assert where.returncode == 0, where.stderr
     assert all(line.startswith(str(installed)) for line in where.stdout.split()), where.stdout  # not the source tree
-    r = run_installed(
-        installed, tmp_path, "-m", "hamron.cli", "simulate", "--scenario", "paper_default",
-        "--policy", "hamron_paper_default_3r", "--robots", "3", "--episodes", "2", "--seed", "0", "--json",
-    )  # fmt: skip
+    r = run_installed(installed, tmp_path, *SIMULATE)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
     assert out["scenario"] == "paper_default" and out["robots"] == 3 and out["robot_episodes"] == 6
-    # The installed package computes what the source tree computes, to the last digit.
-    from hamron.evaluate import evaluate
-    from hamron.policy.registry import load_policy
-    from hamron.sim.metrics import metrics_to_json
-    from hamron.sim.scenario import load_scenario
-
-    sc = load_scenario("paper_default").with_robots(3)
-    log = evaluate(load_policy("hamron_paper_default_3r", sc.sim), sc, episodes=2, seed=0)
-    assert out["metrics"] == json.loads(json.dumps(metrics_to_json(log.summary())))
+    # The installed package computes what the source tree computes, to the last digit: the same
+    # command in a fresh process of the source tree (same thread defaults; a test process may
+    # have changed torch's thread count, which changes the rounding).
+    src = subprocess.run([sys.executable, *SIMULATE], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                         env={k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"OMP_WAIT_POLICY": "PASSIVE"})
+    assert src.returncode == 0, src.stderr[-3000:]
+    assert out["metrics"] == json.loads(src.stdout)["metrics"]
     # The user's own scenario in the workspace (here the working directory) is found by name too,
     # and an unknown name lists what is known.
     (tmp_path / "scenarios").mkdir()

@@ -79,7 +79,7 @@ class HamronNetConfig(BaseModel):
     """Sizes and input scales of :class:`HamronNet`. Lean defaults (~0.2M parameters) so that a
     PPO update is fast on a 2-core CPU (``bench/net_bench.py`` times other sizes with ``--set``). Build it from a simulator config with :meth:`from_sim`."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # NaN or inf is refused by name
 
     # Inputs (match the simulator; see from_sim).
     num_rays: int = Field(230, ge=1, description="LiDAR rays per scan (input width).")

@@ -3,7 +3,10 @@
 Every field carries its default and a description; defaults follow ``docs/design.md``
 ("Modelling decisions": our reading of the HAMRON paper's open points). Config holds values
 only, no logic. Models are frozen and refuse unknown keys, so a misspelt key in a file is an
-error rather than silently ignored.
+error rather than silently ignored. Every float refuses NaN and infinities, and every field is
+bounded on both sides: the bounds are far from any sensible setting, and keep the kernels'
+arithmetic finite (an extreme time step or force scale would overflow a velocity) and a reset
+affordable (ray and step counts).
 """
 
 from __future__ import annotations
@@ -14,65 +17,72 @@ from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+MAX_LENGTH = 1000.0  # m: no distance setting (radius, range, goal distance) is longer
+MAX_SPEED = 100.0  # m/s
+MAX_REWARD = 1e6  # |r_c|, |r_s|
+SEED_MAX = 2**32 - 1  # numpy's generators and torch take every seed in [0, SEED_MAX]
 
 
 class RobotConfig(_Strict):
-    radius: float = Field(0.3, gt=0, description="Robot body radius (m).")
-    pref_speed: float = Field(1.0, gt=0, description="Preferred (maximum) speed (m/s); actions are clipped to it.")
+    radius: float = Field(0.3, gt=0, le=10, description="Robot body radius (m).")
+    pref_speed: float = Field(1.0, gt=0, le=MAX_SPEED, description="Preferred (maximum) speed (m/s); actions are clipped to it.")
     min_goal_distance: float = Field(
-        8.0, ge=0, description="Minimum start-to-goal distance of a randomly drawn robot (m)."
+        8.0, ge=0, le=MAX_LENGTH, description="Minimum start-to-goal distance of a randomly drawn robot (m)."
     )
 
 
 class SocialForceConfig(_Strict):
     """Helbing & Molnar (1995) social force, with the parameter values of the `socialforce`
     package by Kreiss (used by CrowdNav): tau = 0.5 s, V0 = 2.1 m^2/s^2, sigma = 0.3 m,
-    U0 = 10 m^2/s^2, R = 0.2 m."""
+    U0 = 10 m^2/s^2, R = 0.2 m. The ranges are at least 1 cm: a shorter one overflows the
+    exponential repulsion of a human touching a wall into NaN."""
 
-    tau: float = Field(0.5, gt=0, description="Relaxation time towards the desired velocity (s).")
-    v0: float = Field(2.1, ge=0, description="Human-human repulsion strength V0 (m^2/s^2).")
-    sigma: float = Field(0.3, gt=0, description="Human-human repulsion range sigma (m).")
-    u0: float = Field(10.0, ge=0, description="Obstacle/wall repulsion strength U0 (m^2/s^2).")
-    r: float = Field(0.2, gt=0, description="Obstacle/wall repulsion range R (m).")
+    tau: float = Field(0.5, gt=0, le=100, description="Relaxation time towards the desired velocity (s).")
+    v0: float = Field(2.1, ge=0, le=100, description="Human-human repulsion strength V0 (m^2/s^2).")
+    sigma: float = Field(0.3, ge=0.01, le=10, description="Human-human repulsion range sigma (m).")
+    u0: float = Field(10.0, ge=0, le=1000, description="Obstacle/wall repulsion strength U0 (m^2/s^2).")
+    r: float = Field(0.2, ge=0.01, le=10, description="Obstacle/wall repulsion range R (m).")
     max_speed_factor: float = Field(
-        1.3, ge=1.0, description="Humans' speed is capped at this factor times their preferred speed."
+        1.3, ge=1.0, le=10, description="Humans' speed is capped at this factor times their preferred speed."
     )
 
 
 class HumanConfig(_Strict):
-    radius: float = Field(0.3, gt=0, description="Human body radius (m).")
-    pref_speed: float = Field(1.0, ge=0, description="Preferred walking speed (m/s).")
-    goal_tolerance: float = Field(0.3, gt=0, description="A human within this distance of its goal gets a new goal (m).")
+    radius: float = Field(0.3, gt=0, le=10, description="Human body radius (m).")
+    pref_speed: float = Field(1.0, ge=0, le=MAX_SPEED, description="Preferred walking speed (m/s).")
+    goal_tolerance: float = Field(0.3, gt=0, le=MAX_LENGTH, description="A human within this distance of its goal gets a new goal (m).")
     social_force: SocialForceConfig = Field(default_factory=SocialForceConfig)
 
 
 class LidarConfig(_Strict):
     fov_deg: float = Field(230.0, gt=0, le=360, description="LiDAR field of view FoV1 (degrees), centred on the yaw.")
-    num_rays: int = Field(230, ge=1, description="Number of rays, evenly spread over the field of view.")
-    max_range: float = Field(6.0, gt=0, description="Maximum range (m); a ray that hits nothing returns it.")
+    num_rays: int = Field(230, ge=1, le=4096, description="Number of rays, evenly spread over the field of view.")
+    max_range: float = Field(6.0, gt=0, le=MAX_LENGTH, description="Maximum range (m); a ray that hits nothing returns it.")
 
 
 class DetectionConfig(_Strict):
     fov_deg: float = Field(360.0, gt=0, le=360, description="Detector field of view FoV2 (degrees), centred on the yaw.")
-    max_range: float = Field(6.0, gt=0, description="Detection range, centre to centre (m).")
-    horizon: int = Field(5, ge=1, description="Constant-velocity prediction steps; a node holds horizon+1 positions.")
+    max_range: float = Field(6.0, gt=0, le=MAX_LENGTH, description="Detection range, centre to centre (m).")
+    horizon: int = Field(5, ge=1, le=100, description="Constant-velocity prediction steps; a node holds horizon+1 positions.")
 
 
 class RewardConfig(_Strict):
-    collision: float = Field(-1.0, description="r_c: reward on collision (paper eq. 1).")
-    success: float = Field(10.0, description="r_s: reward on reaching the goal (paper eq. 1).")
+    collision: float = Field(-1.0, ge=-MAX_REWARD, le=MAX_REWARD, description="r_c: reward on collision (paper eq. 1).")
+    success: float = Field(10.0, ge=-MAX_REWARD, le=MAX_REWARD, description="r_s: reward on reaching the goal (paper eq. 1).")
     prediction: bool = Field(True, description="Add r_pred, the predicted-path intrusion penalty (paper eq. 2).")
     intrusion_distance: float = Field(
-        0.25, ge=0, description="Surface distance to a human under which a step counts as an intrusion (m)."
+        0.25, ge=0, le=MAX_LENGTH, description="Surface distance to a human under which a step counts as an intrusion (m)."
     )
 
 
 class SimConfig(_Strict):
     """Physics, sensing, reward and episode settings shared by every scenario."""
 
-    dt: float = Field(0.25, gt=0, description="Simulation time step (s).")
-    max_steps: int = Field(100, ge=1, description="Steps per episode (100 x 0.25 s = 25 s).")
+    dt: float = Field(0.25, gt=0, le=10, description="Simulation time step (s).")
+    max_steps: int = Field(100, ge=1, le=1_000_000, description="Steps per episode (100 x 0.25 s = 25 s).")
     end_mode: Literal["respawn", "remove"] = Field(
         "respawn",
         description=(

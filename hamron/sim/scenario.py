@@ -4,6 +4,8 @@ A scenario describes the world (arena, walls, obstacles, humans, robots) and may
 simulator settings (``sim``). Each entity group lists *fixed* entities and/or asks for *random*
 ones drawn at every reset (the paper's default scenario is all random). Unknown keys are refused,
 so a misspelt key fails loudly. Coordinates are world-frame metres, origin at the arena centre.
+Every number is finite (NaN and infinities are refused with the field's name) and bounded, so
+the world checks below compare real numbers and never overflow, and a reset stays affordable.
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ from hamron.sim.geometry import point_segment_distance
 from hamron.workspace import Workspace, scenario_entries
 
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+MAX_ARENA = 200.0  # m
+MAX_PER_GROUP = 256  # walls, obstacles, humans or robots, fixed and random together
 
 Vec2 = tuple[float, float]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class Wall(_Strict):
@@ -45,13 +49,13 @@ class Wall(_Strict):
 class Obstacle(_Strict):
     x: float
     y: float
-    radius: float = Field(gt=0, description="Radius of the circular obstacle (m).")
+    radius: float = Field(gt=0, le=MAX_ARENA, description="Radius of the circular obstacle (m).")
 
 
 class RandomObstacles(_Strict):
-    count: int = Field(0, ge=0, description="Number of obstacles drawn at random at each reset.")
-    radius_min: float = Field(0.2, gt=0, description="Smallest radius (m).")
-    radius_max: float = Field(0.8, gt=0, description="Largest radius (m).")
+    count: int = Field(0, ge=0, le=MAX_PER_GROUP, description="Number of obstacles drawn at random at each reset.")
+    radius_min: float = Field(0.2, gt=0, le=MAX_ARENA, description="Smallest radius (m).")
+    radius_max: float = Field(0.8, gt=0, le=MAX_ARENA, description="Largest radius (m).")
 
     @model_validator(mode="after")
     def _range(self) -> RandomObstacles:
@@ -61,7 +65,7 @@ class RandomObstacles(_Strict):
 
 
 class Obstacles(_Strict):
-    fixed: list[Obstacle] = Field(default_factory=list)
+    fixed: list[Obstacle] = Field(default_factory=list, max_length=MAX_PER_GROUP)
     random: RandomObstacles = Field(default_factory=RandomObstacles)
 
 
@@ -79,22 +83,22 @@ class Humans(_Strict):
             " (standing still)."
         ),
     )
-    count: int = Field(0, ge=0, description="Number of humans drawn at random at each reset.")
+    count: int = Field(0, ge=0, le=MAX_PER_GROUP, description="Number of humans drawn at random at each reset.")
     fixed: list[Agent] = Field(
-        default_factory=list, description="Humans walking back and forth between start and goal."
+        default_factory=list, max_length=MAX_PER_GROUP, description="Humans walking back and forth between start and goal."
     )
 
 
 class Robots(_Strict):
-    count: int = Field(0, ge=0, description="Number of robots with random start and goal.")
-    fixed: list[Agent] = Field(default_factory=list)
+    count: int = Field(0, ge=0, le=MAX_PER_GROUP, description="Number of robots with random start and goal.")
+    fixed: list[Agent] = Field(default_factory=list, max_length=MAX_PER_GROUP)
 
 
 class Scenario(_Strict):
     name: str = Field(description="Scenario name (letters, digits, '_' and '-').")
-    description: str = ""
-    arena_size: float = Field(12.0, gt=0, description="Side of the square arena (m), walls on its border.")
-    walls: list[Wall] = Field(default_factory=list, description="Extra straight walls.")
+    description: str = Field("", max_length=4096)
+    arena_size: float = Field(12.0, gt=0, le=MAX_ARENA, description="Side of the square arena (m), walls on its border.")
+    walls: list[Wall] = Field(default_factory=list, max_length=MAX_PER_GROUP, description="Extra straight walls.")
     obstacles: Obstacles = Field(default_factory=Obstacles)
     humans: Humans = Field(default_factory=Humans)
     robots: Robots = Field(default_factory=Robots)
@@ -118,6 +122,9 @@ class Scenario(_Strict):
             raise ValueError(f"name {self.name!r}: use 1-64 letters, digits, '_' or '-'")
         if self.num_robots < 1:
             raise ValueError("robots: a scenario needs at least one robot (fixed or count)")
+        for group, n in (("obstacles", self.num_obstacles), ("humans", self.num_humans), ("robots", self.num_robots)):
+            if n > MAX_PER_GROUP:
+                raise ValueError(f"{group}: {n} fixed and random together, more than {MAX_PER_GROUP}")
         half = self.arena_size / 2
         rr, hr = self.sim.robot.radius, self.sim.human.radius
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
 import sys
 import uuid
@@ -118,16 +119,31 @@ def cmd_train(args) -> int:
             f"training {trainer.scenario.name} with {trainer.R} robots x {trainer.E} envs for {cfg.total_steps:,} robot-steps;"
             f" network {trainer.net.num_parameters():,} parameters; run folder {run}"
         )
+    failure: OSError | None = None
     try:
         last = trainer.train(progress=not args.no_progress)
+    except OSError as e:  # a checkpoint (or the recording) could not be written
+        failure = e
     finally:
-        recorder.close()
+        with contextlib.suppress(Exception) if failure else contextlib.nullcontext():  # the first error is the one to report
+            recorder.close()
+    if failure is not None:
+        print(f"hamron train: error: {failure}; stopped at step {trainer.global_step:,}", file=sys.stderr)
+        print(f"hamron train: {saved_text(trainer.saved_step, ckpt)}", file=sys.stderr)
+        return 1
     state = "stopped" if trainer.stop_requested else "finished"
     print(
         f"{state} at step {trainer.global_step:,}: success {last.get('charts/success_rate', float('nan')):.3f},"
         f" SPS {last.get('charts/SPS', float('nan')):.0f}; checkpoint {ckpt}"
     )
     return 0
+
+
+def saved_text(saved_step: int | None, ckpt: Path) -> str:
+    """What a stopped run has on disk to resume from."""
+    if saved_step is None:
+        return f"no checkpoint was written; {ckpt} does not exist yet"
+    return f"the last checkpoint, {ckpt} (step {saved_step:,}), is intact: continue with --resume once the disk takes writes again"
 
 
 def add_export_parser(sub) -> None:

@@ -6,14 +6,16 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from hamron.sim.config import SEED_MAX
+
 
 class TrainConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN or inf in a float is refused by name
 
     scenario: str = Field("paper_default", description="Scenario name (shipped, or scenarios/NAME.json in the current folder) or JSON file.")
     robots: int | None = Field(3, ge=1, description="Robots per environment (None: the scenario's).")
     total_steps: int = Field(10_000_000, ge=1, description="Training budget in robot-steps (agent transitions).")
-    seed: int = Field(0, description="Seed of the environments, the network initialisation and sampling.")
+    seed: int = Field(0, ge=0, le=SEED_MAX, description="Seed of the environments, the network initialisation and sampling.")
     device: str = Field("cpu", description="Torch device: 'cpu', 'cuda' or 'auto' (a GPU when present).")
     threads: int = Field(1, ge=1, description="Torch CPU threads (1 avoids slow small ops on a busy machine).")
 

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from hamron.files import remove_stale_temporaries
 from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, read_checkpoint, save_checkpoint
 from hamron.policy.hamron_net import HamronNet, HamronNetConfig, HamronPolicy, sample_gumbel
 from hamron.sim.env import VectorEnv
@@ -224,6 +225,7 @@ class Trainer:
         self.next_start = torch.ones(self.B, dtype=torch.bool, device=self.device)
         self.ep_return = np.zeros(self.B)
         self.wall_time = 0.0
+        self.saved_step: int | None = None  # global step of the last training checkpoint written or restored
 
     # ----------------------------------------------------------------------- rollout
     @torch.no_grad()
@@ -372,6 +374,7 @@ class Trainer:
             signal.signal(s, request_stop)
         bar = tqdm(total=self.num_updates * self.batch_steps, initial=self.global_step, unit="step", disable=not progress, dynamic_ncols=True)
         last: dict[str, float] = {}
+        failed = False
         try:
             while self.update < self.num_updates and not self.stop_requested:
                 t0 = time.perf_counter()
@@ -398,12 +401,17 @@ class Trainer:
                     self.save()
                     if self.recorder is not None:
                         self.recorder.flush()  # merges this session's part into train.rrd
+        except BaseException:
+            failed = True
+            raise
         finally:
             bar.close()
             for s, h in previous.items():
                 signal.signal(s, h)
             if self.recorder is not None:
-                self.recorder.flush()
+                # After a failure (a full disk fails the recording too) the first error is the one to report.
+                with contextlib.suppress(Exception) if failed else contextlib.nullcontext():
+                    self.recorder.flush()
         if self.update >= self.num_updates:
             self.export_policy(self.run_dir / POLICY_FILE)
         return last
@@ -451,8 +459,10 @@ class Trainer:
         return p
 
     def save(self) -> Path:
+        """Write the training checkpoint; CheckpointWriteError leaves the previous one in place."""
         path = self.run_dir / TRAINING_FILE
         save_checkpoint(path, self.payload(full=True))
+        self.saved_step = self.global_step
         return path
 
     def export_policy(self, path: Path) -> Path:
@@ -465,8 +475,9 @@ class Trainer:
         self.opt.load_state_dict(data["optimizer"])
         prog = data["progress"]
         self.global_step, self.update, self.wall_time = prog["global_step"], prog["update"], prog.get("wall_time", 0.0)
+        self.saved_step = self.global_step
         rng = data["rng"]
-        self.env.load_state_dict(data["env"] if "env" in data else _env_state_of_old_checkpoint(data))
+        self.env.load_state_dict(data["env"])
         self.shuffle_rng.bit_generator.state = rng["shuffle"]
         self.sample_gen.set_state(rng["sample"])
         torch.set_rng_state(rng["torch"])
@@ -480,6 +491,8 @@ class Trainer:
     def from_checkpoint(cls, run_dir: Path, changes: dict[str, Any] | None = None, recorder=None) -> Trainer:
         """Continue the run in ``run_dir`` from its training checkpoint. ``changes``: settings to
         change (see :func:`~hamron.train.config.resume_config`; others must repeat the saved ones)."""
+        for name in (TRAINING_FILE, POLICY_FILE):  # what a writer killed mid-write left behind
+            remove_stale_temporaries(Path(run_dir) / name)
         data = read_training_state(run_dir)
         cfg = resume_config(TrainConfig.model_validate(data["train_config"]), changes or {})
         scenario = Scenario.model_validate(data["scenario"])
@@ -494,9 +507,3 @@ def read_training_state(run_dir: Path) -> dict[str, Any]:
     if "optimizer" not in data:
         raise ValueError(f"{run_dir}: the checkpoint is a policy export, not a training state; cannot resume")
     return data
-
-
-def _env_state_of_old_checkpoint(data: dict[str, Any]) -> dict[str, Any]:
-    """The ``VectorEnv.state_dict()`` of a checkpoint written before the environment saved its
-    own state (its simulator state sat in ``carry.env_state``, its RNG in ``rng.env``)."""
-    return {"state": data["carry"]["env_state"], "rng": data["rng"]["env"]}

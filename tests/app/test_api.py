@@ -329,3 +329,81 @@ def test_load_and_randomise(make_client, small_in_folder):
     b = c.post("/api/scenario/randomise", json={"seed": 2}).json()
     assert a["fixed"] and len(a["walls"]) == 6 and len(a["robots"]) == 3
     assert a["robots"][0]["position"] != b["robots"][0]["position"]
+
+
+def post_text(c, path: str, text: str):
+    """A request whose body is sent as written: Python's json and Starlette read NaN/Infinity."""
+    return c.post(path, content=text, headers={"content-type": "application/json"})
+
+
+@pytest.mark.parametrize(
+    "path, text, loc",
+    [
+        ("/api/entities", '{"kind": "obstacle", "x": NaN, "y": 5, "radius": 0.5}', ["body", "obstacle", "x"]),
+        ("/api/entities", '{"kind": "obstacle", "x": 1, "y": 1, "radius": Infinity}', ["body", "obstacle", "radius"]),
+        ("/api/entities", '{"kind": "human", "start": [1e308, NaN], "goal": [1, 1]}', ["body", "human", "start", 1]),
+        ("/api/entities", '{"kind": "wall", "start": [0, 0], "end": [-Infinity, 1]}', ["body", "wall", "end", 0]),
+        ("/api/sim/settings", '{"speed": NaN}', ["body", "speed"]),
+    ],
+)
+def test_non_finite_numbers_are_422_naming_the_field(make_client, path, text, loc):
+    c = make_client(policy="orca")
+    before = c.get("/api/scenario").json()
+    r = post_text(c, path, text)
+    assert r.status_code == 422, r.text
+    assert loc in loc_of(r) and any(d["type"] == "finite_number" for d in r.json()["detail"])
+    assert c.get("/api/scenario").json() == before  # nothing reached the live scenario
+
+
+def test_a_refusal_that_echoes_non_finite_numbers_is_still_encodable(make_client):
+    c = make_client(policy="orca")
+    # FastAPI's own handler answered 500 here: its JSON encoder refuses NaN in the echoed input.
+    r = post_text(c, "/api/entities", '{"kind": "robot", "position": [1e308, NaN], "extra": -Infinity}')
+    assert r.status_code == 422, r.text
+    echoed = json.dumps(r.json())
+    assert '"NaN"' in echoed and "1e+308" in echoed
+    r = post_text(c, "/api/sim/step", '{"steps": NaN}')
+    assert r.status_code == 422 and loc_of(r) == [["body", "steps"]]
+    # A body that is not UTF-8 is a documented 400, not a crash.
+    r = c.post("/api/sim/reset", content=b"\xff\xfe{", headers={"content-type": "application/json"})
+    assert r.status_code == 400 and "detail" in r.json()
+
+
+def test_scenario_files_with_non_finite_numbers_are_refused(make_client, scenario_dir):
+    c = make_client(policy="orca")
+    body = json.dumps(small_scenario("nan_room").model_dump(mode="json")).replace('"x": 0.0', '"x": NaN', 1)
+    r = c.put("/api/scenarios/nan_room", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 422 and ["body", "obstacles", "fixed", 0, "x"] in loc_of(r)
+    assert not (scenario_dir / "nan_room.json").exists()
+    # A file edited by hand to hold NaN is reported (409, with the field), not a server error.
+    (scenario_dir / "by_hand.json").write_text(body.replace("nan_room", "by_hand"))
+    r = c.get("/api/scenarios/by_hand")
+    assert r.status_code == 409 and "obstacles.fixed.0.x" in r.json()["detail"]
+    assert {s["name"]: s["valid"] for s in c.get("/api/scenarios").json()}["by_hand"] is False
+    assert c.post("/api/scenario/load", json={"name": "by_hand"}).status_code == 422
+
+
+@pytest.mark.parametrize("route", ["/api/sim/reset", "/api/scenario/randomise"])
+def test_seeds_are_bounded(make_client, route):
+    from hamron.sim.config import SEED_MAX
+
+    c = make_client(policy="orca")
+    for seed in (-5624, -1, SEED_MAX + 1, 10**30):
+        r = c.post(route, json={"seed": seed})
+        assert r.status_code == 422 and loc_of(r) == [["body", "seed"]], (seed, r.text)
+    r = c.post("/api/sim/reset", json={"seed": SEED_MAX})
+    assert r.status_code == 200 and r.json()["seed"] >= SEED_MAX
+
+
+def test_indices_are_bounded(make_client, small_in_folder):
+    c = make_client("small", policy="orca")
+    before = c.get("/api/scenario").json()
+    r = c.delete("/api/entities/obstacle/-1")  # a Python index would have deleted the last one
+    assert r.status_code == 422 and loc_of(r) == [["path", "index"]]
+    assert c.delete(f"/api/entities/robot/{10**30}").status_code == 404
+    r = c.post("/api/policy", json={"robot": -1, "policy": "orca"})
+    assert r.status_code == 422 and any("robot" in loc for loc in loc_of(r))
+    assert c.post("/api/sim/settings", json={"selected": -1}).status_code == 422
+    assert c.post("/api/sim/step", json={"steps": 10_001}).status_code == 422
+    assert c.post("/api/scenario/load", json={"name": "x" * 10_000}).status_code == 422
+    assert c.get("/api/scenario").json() == before

@@ -95,3 +95,22 @@ def test_draw_tries_further_seeds_and_says_when_it_cannot():
     blocked = blocked.model_copy(update={"sim": blocked.sim.model_copy(update={"robot": blocked.sim.robot.model_copy(update={"min_goal_distance": 50.0})})})
     with pytest.raises(EditError, match="cannot be drawn"):
         editor.draw(blocked, 0, tries=2)
+
+
+def test_non_finite_coordinates_are_refused_by_name():
+    # Every comparison with NaN is false, so the arena check alone let NaN through; the schema's
+    # finite-number rule refuses it, in every edit.
+    sc = small_scenario()
+    cases = [
+        (lambda: editor.add_obstacle(sc, float("nan"), 5.0, 0.5), "obstacles.fixed.2.x"),
+        (lambda: editor.add_obstacle(sc, 1.0, 1.0, float("inf")), "obstacles.fixed.2.radius"),
+        (lambda: editor.add_human(sc, (1e308, float("nan")), (1.0, 1.0)), "humans.fixed.4.start"),
+        (lambda: editor.add_robot(sc, (-2.0, -5.0), (float("-inf"), 0.0)), "robots.fixed.3.goal.0"),
+        (lambda: editor.add_wall(sc, (0.0, 0.0), (float("nan"), 1.0)), "walls.0.end.0"),
+        (lambda: editor.move(sc, ("obstacle", 0), (float("nan"), 0.0)), "obstacles.fixed.0.x"),
+        (lambda: editor.move(sc, ("robot_goal", 1), (0.0, float("inf"))), "robots.fixed.1.goal.1"),
+    ]
+    for fn, field in cases:
+        with pytest.raises(EditError, match="finite number") as info:
+            fn()
+        assert field in str(info.value), (field, str(info.value))

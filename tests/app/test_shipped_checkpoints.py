@@ -31,3 +31,15 @@ def test_shipped_checkpoint_runs_live_with_its_attention_edges(make_client, name
     np.testing.assert_array_equal(opac == 1.0, kept)
     s = c.get("/api/state").json()
     assert s["metrics"]["t"] == 5 or s["metrics"]["episode_over"]
+
+
+@pytest.mark.parametrize("name", SHIPPED_CHECKPOINTS)
+def test_shipped_checkpoint_is_in_the_safe_format(name):
+    import torch
+
+    from hamron.policy.checkpoint import FORMAT_VERSION, checkpoint_problem
+
+    path = shipped.checkpoint_dir() / name / "policy.pt"
+    data = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data only
+    assert data["format_version"] == FORMAT_VERSION and data["kind"] == "hamron"
+    assert checkpoint_problem(path) is None

@@ -46,7 +46,7 @@ def test_unknown_field_is_refused_with_its_name():
         ({"robots": {"count": 0}}, "at least one robot"),
         ({"robots": {"fixed": [{"start": [9, 0], "goal": [0, 0]}]}}, r"robots.fixed\[0\].start"),
         ({"obstacles": {"fixed": [{"x": 0, "y": 0, "radius": 1}]}, "robots": {"fixed": [{"start": [-3, 0], "goal": [0.5, 0]}]}}, "inside obstacles"),
-        ({"obstacles": {"random": {"count": 400}}}, "too crowded"),
+        ({"obstacles": {"random": {"count": 200}}}, "too crowded"),
         ({"name": "../evil"}, "name"),
     ],
 )
@@ -87,3 +87,49 @@ def test_infeasible_generation_is_an_error_not_a_hang():
     sc = Scenario.model_validate({"name": "tight", "arena_size": 5.0, "robots": {"count": 1}})
     with pytest.raises(GenerationError, match=r"min_goal_distance.*in 20 fresh layouts"):
         Simulator(sc, 2).reset(np.random.default_rng(0))
+
+
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ('{"name": "x", "robots": {"count": 1}, "obstacles": {"fixed": [{"x": NaN, "y": 5, "radius": 0.5}]}}', r"obstacles\.fixed\.0\.x"),
+        ('{"name": "x", "robots": {"fixed": [{"start": [0, Infinity], "goal": [1, 1]}]}}', r"robots\.fixed\.0\.start\.1"),
+        ('{"name": "x", "robots": {"count": 1}, "walls": [{"start": [-Infinity, 0], "end": [1, 1]}]}', r"walls\.0\.start\.0"),
+        ('{"name": "x", "robots": {"count": 1}, "arena_size": NaN}', "arena_size"),
+        ('{"name": "x", "robots": {"count": 1}, "sim": {"human": {"social_force": {"tau": NaN}}}}', r"sim\.human\.social_force\.tau"),
+        ('{"name": "x", "robots": {"count": 1}, "sim": {"reward": {"collision": -Infinity}}}', r"sim\.reward\.collision"),
+    ],
+)
+def test_non_finite_numbers_are_refused_with_their_field(text, field):
+    # json.loads reads the literals NaN and Infinity; every comparison with NaN is false, so only
+    # the schema's finite-number rule keeps such a value out.
+    with pytest.raises(ScenarioError, match=f"{field}: Input should be a finite number"):
+        parse_scenario(text)
+
+
+@pytest.mark.parametrize(
+    "patch, field",
+    [
+        ({"arena_size": 1e300}, "arena_size"),  # its square overflowed in the crowding bound
+        ({"obstacles": {"fixed": [{"x": 0, "y": 0, "radius": 1e300}]}}, "radius"),
+        ({"obstacles": {"random": {"count": 10**30}}}, "obstacles.random.count"),
+        ({"sim": {"lidar": {"num_rays": 10**9}}}, "num_rays"),  # numpy's allocation failed
+        ({"sim": {"detection": {"horizon": 10**12}}}, "horizon"),
+        ({"sim": {"robot": {"pref_speed": 1e300}}}, "pref_speed"),  # the state went non-finite
+        ({"humans": {"count": 200, "fixed": [{"start": [0, 0], "goal": [1, 1]}] * 60}}, "humans"),
+    ],
+)
+def test_huge_values_are_refused_by_name(patch, field):
+    data = {"name": "x", "robots": {"count": 1}} | patch
+    with pytest.raises(ScenarioError, match=field):
+        parse_scenario(json.dumps(data))
+
+
+def test_validate_command_names_the_non_finite_field(tmp_path, capsys):
+    from hamron.cli import main
+
+    path = tmp_path / "nan.json"
+    path.write_text('{"name": "nan", "robots": {"count": 1}, "obstacles": {"fixed": [{"x": NaN, "y": 5, "radius": 0.5}]}}')
+    assert main(["scenario", "validate", str(path)]) != 0
+    err = capsys.readouterr().err
+    assert "obstacles.fixed.0.x: Input should be a finite number" in err and "Traceback" not in err

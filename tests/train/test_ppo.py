@@ -1,5 +1,5 @@
-"""IPPO: GAE and the PPO loss against hand computations, checkpoints, exact resume (also from the
-old checkpoint layout and with changed run settings), the recording of a run."""
+"""IPPO: GAE and the PPO loss against hand computations, checkpoints, exact resume (also from a
+converted old checkpoint and with changed run settings), the recording of a run."""
 
 import os
 import subprocess
@@ -10,9 +10,12 @@ import pytest
 import torch
 
 from hamron.policy.checkpoint import (
+    FORMAT_VERSION,
     POLICY_FILE,
     TRAINING_FILE,
+    UNSAFE_FORMAT_VERSION,
     CheckpointError,
+    convert_checkpoint,
     load_checkpoint_policy,
     read_checkpoint,
 )
@@ -137,17 +140,30 @@ def assert_same_run(a: Trainer, c: Trainer) -> None:
     np.testing.assert_array_equal(a.env.state.human_pos, c.env.state.human_pos)
 
 
-def test_resume_from_a_checkpoint_of_the_old_layout(tmp_path):
-    # Checkpoints written before the environment saved its own state kept its simulator state
-    # in carry.env_state and its RNG in rng.env; they must still resume exactly.
+def old_format_checkpoint(data: dict, path) -> None:
+    """Write ``data`` (read back by read_checkpoint: numpy arrays) as hamron's format 1 did: a
+    plain torch.save with pickled numpy arrays and format_version 1."""
+    torch.save({**data, "format_version": UNSAFE_FORMAT_VERSION}, path)
+
+
+def test_old_checkpoint_is_refused_then_converts_and_resumes_exactly(tmp_path):
+    # Format-1 checkpoints pickled numpy arrays, and the oldest kept the simulator state in
+    # carry.env_state and its RNG in rng.env: refused with how to convert; converted, they
+    # resume exactly.
     a = Trainer(tiny_config(), tmp_path / "a", scenario=tiny_scenario())
     a.train(progress=False)
     b = Trainer(tiny_config(), tmp_path / "b", scenario=tiny_scenario())
     b.train(progress=False, stop_after=2)
-    data = read_checkpoint(tmp_path / "b" / TRAINING_FILE)
+    path = tmp_path / "b" / TRAINING_FILE
+    data = read_checkpoint(path)
     env = data.pop("env")
     data["rng"]["env"], data["carry"]["env_state"] = env["rng"], env["state"]
-    torch.save(data, tmp_path / "b" / TRAINING_FILE)
+    old_format_checkpoint(data, path)
+    with pytest.raises(CheckpointError, match=f"hamron checkpoint convert {path}"):
+        Trainer.from_checkpoint(tmp_path / "b")
+    assert convert_checkpoint(path) == (path, True)
+    assert convert_checkpoint(path) == (path, False)  # already converted: left as it is
+    assert torch.load(path, weights_only=True)["format_version"] == FORMAT_VERSION
     c = Trainer.from_checkpoint(tmp_path / "b")
     c.train(progress=False)
     assert c.update == a.update == 4
@@ -205,12 +221,12 @@ def test_checkpoint_holds_config_and_loads_as_a_policy(tmp_path):
 def test_bad_checkpoints_say_why(tmp_path):
     t = Trainer(tiny_config(total_steps=64), tmp_path / "r", scenario=tiny_scenario())
     t.export_policy(tmp_path / "p.pt")
-    data = torch.load(tmp_path / "p.pt", weights_only=False)
+    data = torch.load(tmp_path / "p.pt", weights_only=True)
     data["format_version"] = 99
     torch.save(data, tmp_path / "v.pt")
     with pytest.raises(CheckpointError, match="version 99"):
         read_checkpoint(tmp_path / "v.pt")
-    data["format_version"] = 1
+    data["format_version"] = FORMAT_VERSION
     data["model"]["actor.0.weight"] = torch.zeros(3, 3)
     torch.save(data, tmp_path / "s.pt")
     with pytest.raises(CheckpointError, match="do not match"):
