@@ -40,6 +40,7 @@ from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.simulator import REWARD_TERMS
 from hamron.sim.state import TIMEOUT
 from hamron.train.config import TrainConfig, resume_config
+from hamron.train.progress import ProgressWriter, Status
 
 
 def resolve_device(name: str) -> torch.device:
@@ -373,6 +374,7 @@ class Trainer:
         for s in previous:
             signal.signal(s, request_stop)
         bar = tqdm(total=self.num_updates * self.batch_steps, initial=self.global_step, unit="step", disable=not progress, dynamic_ncols=True)
+        progress_file = ProgressWriter(self.run_dir)
         last: dict[str, float] = {}
         failed = False
         try:
@@ -401,8 +403,13 @@ class Trainer:
                     self.save()
                     if self.recorder is not None:
                         self.recorder.flush()  # merges this session's part into train.rrd
-        except BaseException:
+                progress_file.add_update(stats, self.batch_steps, dt)
+                self._write_progress(progress_file, "running")
+        except BaseException as e:
             failed = True
+            stopped = isinstance(e, KeyboardInterrupt)
+            with contextlib.suppress(Exception):  # the first error is the one to report
+                self._write_progress(progress_file, "stopped" if stopped else "failed")
             raise
         finally:
             bar.close()
@@ -414,7 +421,11 @@ class Trainer:
                     self.recorder.flush()
         if self.update >= self.num_updates:
             self.export_policy(self.run_dir / POLICY_FILE)
+        self._write_progress(progress_file, "finished" if self.update >= self.num_updates else "stopped")
         return last
+
+    def _write_progress(self, writer: ProgressWriter, status: Status) -> None:
+        writer.write(status, self.global_step, self.num_updates * self.batch_steps, self.update, self.num_updates, self.saved_step)
 
     def record_evaluation(self, seed: int = 12345) -> None:
         """One deterministic evaluation episode, drawn into the recording."""
