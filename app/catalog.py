@@ -10,14 +10,13 @@ installed package.
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 
 from hamron.policy.baselines import BASELINE_NAMES
 from hamron.policy.checkpoint import checkpoint_problem
 from hamron.sim.scenario import Scenario, ScenarioError, check_name, load_scenario, save_scenario
-from hamron.workspace import Entry, Workspace, checkpoint_entries
+from hamron.workspace import POLICY_FILE, Entry, Workspace, checkpoint_entries
 
 DEFAULT_SCENARIO = "paper_default"
 FALLBACK_POLICY = "orca"
@@ -37,10 +36,6 @@ class Catalog:
         # changes. path -> ((mtime_ns, size), why it is unusable or None)
         self._checkpoint_verdicts: dict[Path, tuple[tuple[int, int], str | None]] = {}
 
-    @property
-    def runs_dir(self) -> Path:
-        return self.workspace.runs
-
     # ---------------------------------------------------------------- scenarios
     def scenario_entries(self) -> dict[str, Entry]:
         return self.workspace.scenario_entries()
@@ -51,10 +46,6 @@ class Catalog:
     def scenario_entry(self, name: str) -> Entry | None:
         """The scenario called ``name`` (checked: it cannot leave its folder), or None."""
         return self.scenario_entries().get(check_name(name))
-
-    def is_shipped_scenario(self, name: str) -> bool:
-        entry = self.scenario_entry(name)
-        return entry is not None and entry.shipped
 
     def scenarios(self) -> list[dict]:
         out = []
@@ -165,7 +156,7 @@ class Catalog:
         if spec in BASELINE_NAMES:
             return spec, spec
         paths = self.checkpoint_paths()
-        name = spec.removeprefix("checkpoints/").removesuffix("/policy.pt").strip("/")
+        name = spec.removeprefix("checkpoints/").removesuffix(f"/{POLICY_FILE}").strip("/")
         if name in paths:
             return name, str(paths[name])
         raise KeyError(f"unknown policy {spec!r}; known: {', '.join(self.policy_names())}")
@@ -188,7 +179,3 @@ class Catalog:
                 st = p.stat()
                 out.append({"name": str(p.relative_to(root.parent)), "path": str(p), "size_bytes": st.st_size, "modified": st.st_mtime})
         return out
-
-
-def finite(x: float) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)

@@ -11,9 +11,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, Field
 
-from .catalog import finite
+from hamron.sim.metrics import finite_or_none
 
-Finite = Annotated[float | None, BeforeValidator(finite)]
+Finite = Annotated[float | None, BeforeValidator(finite_or_none)]
 Point = tuple[float, float]
 
 

@@ -34,16 +34,16 @@ class Entry:
 @dataclass(frozen=True)
 class Workspace:
     root: Path  # absolute
-    scenarios: Path  # ROOT/scenarios
-    runs: Path  # ROOT/runs
-    checkpoints: Path  # ROOT/checkpoints
-    recordings: Path  # ROOT/recordings
+
+    scenarios = property(lambda self: self.root / "scenarios")
+    runs = property(lambda self: self.root / "runs")
+    checkpoints = property(lambda self: self.root / "checkpoints")
+    recordings = property(lambda self: self.root / "recordings")
 
     @classmethod
     def at(cls, root: os.PathLike | str | None = None) -> Workspace:
         """The workspace at ``root`` (default: the current folder)."""
-        root = Path(os.getcwd() if root is None else root).absolute()
-        return cls(root, root / "scenarios", root / "runs", root / "checkpoints", root / "recordings")
+        return cls(Path(os.getcwd() if root is None else root).absolute())
 
     def scenario_entries(self) -> dict[str, Entry]:
         """Every scenario by name: the shipped ones, then the workspace's own (sorted)."""

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 from rerun.chunk import RrdReader
 
 from hamron.recording.layout import STEP
+from hamron.sim.metrics import finite_or_none
 
 SCALARS_COLUMN = "Scalars:scalars"
 ROW_ID_COLUMN = "rerun.controls.RowId"
@@ -64,8 +64,6 @@ def read_scalars(path: Path) -> dict[str, list[tuple[int, float]]]:
     }
 
 
-def _json_float(x: float) -> float | None:
-    return x if math.isfinite(x) else None
 
 
 def summarize_recording(path: Path) -> dict:
@@ -81,7 +79,7 @@ def summarize_recording(path: Path) -> dict:
             "count": len(series),
             "first_step": series[0][0],
             "last_step": series[-1][0],
-            "last": _json_float(series[-1][1]),
+            "last": finite_or_none(series[-1][1]),
             "min": float(finite.min()) if len(finite) else None,
             "max": float(finite.max()) if len(finite) else None,
         }

@@ -135,6 +135,11 @@ def summarize(outcome: np.ndarray, steps: np.ndarray, length: np.ndarray, intrus
     return out
 
 
+def finite_or_none(x: float | None) -> float | None:
+    """A figure as JSON can hold it: None for a missing, NaN or infinite one."""
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
 def metrics_to_json(metrics: dict[str, Metric]) -> dict[str, dict]:
     return {k: {kk: (None if isinstance(vv, float) and math.isnan(vv) else vv) for kk, vv in asdict(v).items()} for k, v in metrics.items()}
 

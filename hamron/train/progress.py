@@ -19,6 +19,7 @@ from typing import Literal
 from pydantic import BaseModel, Field
 
 from hamron.files import atomic_write_text
+from hamron.sim.metrics import finite_or_none
 
 PROGRESS_FILE = "progress.json"
 WINDOW = 10  # updates the rates are averaged over
@@ -41,10 +42,6 @@ class Progress(BaseModel):
     last_checkpoint_step: int | None = Field(description="Step of the newest training checkpoint on disk")
     pid: int
     updated_at: float = Field(description="When this file was written (s since the epoch)")
-
-
-def _finite(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
 
 
 def _mean(xs) -> float | None:
@@ -75,9 +72,9 @@ class ProgressWriter:
         sps_mean = self.session_steps / self.session_time if self.session_time > 0 else None
         progress = Progress(
             status=status, step=step, total_steps=total_steps, update=update, num_updates=num_updates,
-            sps=_finite(self.last_stats.get("charts/SPS")), sps_mean=_finite(sps_mean),
-            success_rate=_finite(_mean(self.success)), collision_rate=_finite(_mean(self.collision)),
-            losses={k: _finite(v) for k, v in self.last_stats.items() if k.startswith("losses/")},
+            sps=finite_or_none(self.last_stats.get("charts/SPS")), sps_mean=finite_or_none(sps_mean),
+            success_rate=finite_or_none(_mean(self.success)), collision_rate=finite_or_none(_mean(self.collision)),
+            losses={k: finite_or_none(v) for k, v in self.last_stats.items() if k.startswith("losses/")},
             eta_s=None if not sps_mean else max(total_steps - step, 0) / sps_mean,
             last_checkpoint_step=last_checkpoint_step, pid=os.getpid(), updated_at=time.time(),
         )  # fmt: skip
