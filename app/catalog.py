@@ -1,6 +1,10 @@
 """What the sandbox can offer: scenarios, checkpoints, recordings and the policies a robot can
 run, with the choice of the best shipped policy.
 
+A policy is a baseline name, a checkpoint name, or ``run:NAME``: the latest policy export of the
+training run ``runs/NAME/`` (its ``policy.pt``, which the trainer rewrites atomically at every
+checkpoint; the sandbox watches it, see :mod:`app.sandbox`).
+
 Everything comes from a workspace (:mod:`hamron.workspace`: the user's ``scenarios/``,
 ``checkpoints/``, ``runs/`` and ``recordings/``) and from what hamron ships
 (:mod:`hamron.shipped`). Shipped items are read-only: saving over or deleting one is refused with
@@ -20,6 +24,21 @@ from hamron.workspace import POLICY_FILE, Entry, Workspace, checkpoint_entries
 
 DEFAULT_SCENARIO = "paper_default"
 FALLBACK_POLICY = "orca"
+RUN_PREFIX = "run:"  # a policy spec ``run:NAME``: the latest policy export of runs/NAME/
+
+
+def is_run_policy(spec: str) -> bool:
+    """Whether ``spec`` names a training run's latest policy (``run:NAME``)."""
+    return spec.startswith(RUN_PREFIX)
+
+
+def valid_name(name: str) -> bool:
+    """Whether ``name`` passes :func:`check_name` (a scenario's or a run's name)."""
+    try:
+        check_name(name)
+    except ScenarioError:
+        return False
+    return True
 
 
 class ReadOnlyError(PermissionError):
@@ -145,21 +164,59 @@ class Catalog:
         return max(pool, key=lambda n: (paths[n].stat().st_mtime, n))
 
     def policy_names(self) -> list[str]:
-        """Every policy a robot can run: the non-learned baselines, then the readable checkpoints."""
-        return [*BASELINE_NAMES, *(n for n in self.readable_checkpoint_paths() if n not in BASELINE_NAMES)]
+        """Every policy a robot can run: the non-learned baselines, the readable checkpoints, then
+        ``run:NAME`` for each training run whose ``policy.pt`` is readable."""
+        checkpoints = [n for n in self.readable_checkpoint_paths() if n not in BASELINE_NAMES]
+        runs = [RUN_PREFIX + n for n, p in self.run_policy_paths().items() if self.checkpoint_problem(p) is None]
+        return [*BASELINE_NAMES, *checkpoints, *runs]
 
     def resolve_policy(self, spec: str) -> tuple[str, str]:
-        """``spec`` (a baseline name or a checkpoint name) -> (name, what ``load_policy`` takes).
+        """``spec`` (a baseline name, a checkpoint name or ``run:NAME``) -> (name, what
+        ``load_policy`` takes: for a run, the path of its ``policy.pt``).
 
-        Only the catalog's checkpoints are offered, by name: the API never loads a path it is given.
+        Only the catalog's checkpoints and runs are offered, by name: the API never loads a path
+        it is given. KeyError (its message says why) for an unknown name, a run name that could
+        leave the runs folder, or a run that has written no ``policy.pt`` yet.
         """
         if spec in BASELINE_NAMES:
             return spec, spec
+        if is_run_policy(spec):
+            return spec, str(self.run_policy_path(spec.removeprefix(RUN_PREFIX)))
         paths = self.checkpoint_paths()
         name = spec.removeprefix("checkpoints/").removesuffix(f"/{POLICY_FILE}").strip("/")
         if name in paths:
             return name, str(paths[name])
         raise KeyError(f"unknown policy {spec!r}; known: {', '.join(self.policy_names())}")
+
+    # --------------------------------------------------------------------- runs
+    def run_policy_paths(self) -> dict[str, Path]:
+        """Training runs that have written a policy export: run name -> ``runs/NAME/policy.pt``
+        (sorted by name; folders whose name could not be a run name are left out)."""
+        root = self.workspace.runs
+        if not root.is_dir():
+            return {}
+        found = {}
+        for path in sorted(root.glob(f"*/{POLICY_FILE}")):
+            name = path.parent.name
+            if valid_name(name) and path.is_file():
+                found[name] = path
+        return found
+
+    def run_policy_path(self, run: str) -> Path:
+        """``runs/RUN/policy.pt``; KeyError when ``run`` is no valid run name, no run folder, or a
+        run with no policy export yet (the message says which)."""
+        try:
+            check_name(run)  # the rule of scenario names: it cannot leave runs/
+        except ScenarioError as e:
+            raise KeyError(f"policy {RUN_PREFIX + run!r}: not a run name (run names follow the rule of {e})") from None
+        folder = self.workspace.runs / run
+        if not folder.is_dir():
+            known = ", ".join(RUN_PREFIX + n for n in self.run_policy_paths()) or "none"
+            raise KeyError(f"policy {RUN_PREFIX + run!r}: unknown run {run!r} (runs with a policy: {known})")
+        path = folder / POLICY_FILE
+        if not path.is_file():
+            raise KeyError(f"policy {RUN_PREFIX + run!r}: run {run!r} has no {POLICY_FILE} yet (it appears at the run's first checkpoint)")
+        return path
 
     # --------------------------------------------------------------- recordings
     def recordings(self) -> list[dict]:

@@ -2,6 +2,7 @@
 
     hamron-viz serve [--scenario NAME|FILE] [--policy NAME] [--workspace DIR] [--host 127.0.0.1] [--port 8000] [--viser-port 8080]
     hamron-viz screenshot [--out docs/sandbox.png] [--scenario NAME] [--policy NAME] [--workspace DIR] [--steps N]
+    hamron-viz review PATH.rrd [--web-port N]
 
 The workspace (default: the current folder) holds the user's scenarios/, checkpoints/, runs/ and
 recordings/; the shipped scenarios and checkpoints are listed beside them, read-only.
@@ -12,6 +13,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+from .runs import DEFAULT_NICE
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=8000, help="port of the API and landing page")
     s.add_argument("--viser-port", type=int, default=8080, help="port of the viser scene (the next free one if taken)")
     s.add_argument("--play", action="store_true", help="start playing at once")
+    s.add_argument("--max-runs", type=int, default=1, help="training runs (Train tab, /api/runs) that may train at once (default 1: one per spare core of a 2-core machine)")
+    s.add_argument("--run-nice", type=int, default=DEFAULT_NICE, help=f"CPU priority of the training runs it starts, 0-19 (default {DEFAULT_NICE}: the scene keeps its frame rate)")
     sh = sub.add_parser("screenshot", help="save a screenshot of the sandbox (headless chromium), e.g. docs/sandbox.png")
     sh.add_argument("--out", default="docs/sandbox.png", help="PNG file to write")
     sh.add_argument("--scenario", default="paper_default", help="scenario name or JSON file")
@@ -35,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--steps", type=int, default=14, help="steps to play before the shot")
     sh.add_argument("--seed", type=int, default=0)
     sh.add_argument("--all-robots", action="store_true", help="overlays for every robot, not only the selected one")
+    rv = sub.add_parser("review", help="open a Rerun recording (.rrd) in the local Rerun web viewer (127.0.0.1) until Ctrl-C")
+    rv.add_argument("path", help="the recording, e.g. runs/NAME/train.rrd or recordings/NAME.rrd")
+    rv.add_argument("--web-port", type=int, default=0, help="port of the web viewer page (default: a free one)")
     return p
 
 
@@ -77,7 +85,7 @@ def cmd_serve(args) -> int:
     try:
         app = create_app(
             args.scenario, policy=args.policy, seed=args.seed, host=args.host, viser_port=args.viser_port,
-            workspace=args.workspace, autoplay=args.play, token=token,
+            workspace=args.workspace, autoplay=args.play, token=token, max_runs=args.max_runs, run_nice=args.run_nice,
         )  # fmt: skip
     except (ScenarioError, ValueError, KeyError) as e:
         print(f"hamron-viz: {e}", file=sys.stderr)
@@ -109,12 +117,46 @@ def cmd_serve(args) -> int:
     return 0
 
 
+def cmd_review(args) -> int:
+    import signal
+    import threading
+
+    from hamron.recording.review import ViewerHub, check_recording
+
+    try:
+        path = check_recording(args.path)
+        hub = ViewerHub(web_port=args.web_port)
+    except (OSError, ValueError) as e:
+        print(f"hamron-viz review: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            url = hub.open(path)
+        except RuntimeError as e:  # the viewer did not start (a busy --web-port, ...)
+            print(f"hamron-viz review: {e}", file=sys.stderr)
+            return 2
+        print(f"Rerun viewer for {path}:\n  {url}\n(Ctrl-C to stop)", flush=True)
+        while not stop.wait(0.5):
+            if not hub.processes:
+                print("hamron-viz review: the Rerun viewer process exited", file=sys.stderr)
+                return 1
+        return 0
+    finally:
+        hub.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "serve":
         return cmd_serve(args)
     if args.command == "screenshot":
         return cmd_screenshot(args)
+    if args.command == "review":
+        return cmd_review(args)
     return 2
 
 

@@ -8,6 +8,7 @@ callbacks synchronously with ``event.client is None``; the callbacks ignore thos
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -22,8 +23,12 @@ from . import editor
 from .catalog import ReadOnlyError
 from .editor import EditError, EntityRef
 from .geometry import ground_point
+from .recorder import RecordingError, SandboxRecorder
+from .runs import RunManager
 from .sandbox import STATUS_TEXT, Sandbox, WorldSnapshot
 from .scene import SceneView
+from .schema import RunPolicyState
+from .train_tab import TrainPanel
 
 TOOLS = {
     "none": "Off (orbit and pan the view)",
@@ -242,7 +247,18 @@ TOOL_BUTTONS = {
 class SandboxGui:
     """Builds the GUI panel and keeps it in step with the sandbox."""
 
-    def __init__(self, server: viser.ViserServer, sandbox: Sandbox, scene: SceneView):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        sandbox: Sandbox,
+        scene: SceneView,
+        runs: RunManager | None = None,
+        viewer_url: Callable[[], str | None] | None = None,
+        recorder: SandboxRecorder | None = None,
+    ):
+        """``runs``: the training runs the Train tab starts and follows (None: no Train tab);
+        ``viewer_url``: the live Rerun viewer's web URL, when one runs; ``recorder``: what the
+        Record toggle drives (None: no toggle)."""
         self.server, self.sb, self.scene = server, sandbox, scene
         self.tools = EditorTools(sandbox, server, self.notify)
         self._layout: int | None = None  # the layout the robot dropdown was built for
@@ -263,6 +279,12 @@ class SandboxGui:
             b_reset.on_click(lambda e: self._guard(lambda c: sb.reset(int(self.seed.value)), e.client))
             self.speed.on_update(self._speed_changed)
             self.loop.on_update(self._loop_changed)
+            self.recorder = recorder
+            self.record = self.record_md = None
+            if recorder is not None:
+                self.record = gui.add_checkbox("Record (recordings/NAME.rrd)", initial_value=False)
+                self.record.on_update(self._record_changed)
+                self.record_md = gui.add_markdown("")
             self.robot = gui.add_dropdown("Robot", options=["0"], initial_value="0")
             self.robot.on_update(self._robot_changed)
             names = cat.policy_names()
@@ -271,6 +293,10 @@ class SandboxGui:
             self.apply_to = gui.add_dropdown("Apply to", options=["all robots", "selected robot"], initial_value="all robots")
             gui.add_button("Apply policy", icon=viser.Icon.ROBOT).on_click(self._apply_policy)
             self.checkpoint_md = gui.add_markdown(unreadable_text(cat.unreadable_checkpoints()))
+            labels = list(RELOAD_LABELS.values())
+            self.reload = gui.add_dropdown("Reload run:NAME policies", options=labels, initial_value=RELOAD_LABELS[sb.reload_mode])
+            self.reload.on_update(self._reload_changed)
+            self.runs_md = gui.add_markdown("")
             self.metrics_md = gui.add_markdown("")
             z = np.zeros(2)
             self.plot = gui.add_uplot(
@@ -303,6 +329,10 @@ class SandboxGui:
             self.load_dd = gui.add_dropdown("Scenario", options=files, initial_value=sb.scenario.name if sb.scenario.name in files else files[0])
             gui.add_button("Load", icon=viser.Icon.FOLDER_OPEN).on_click(self._load)
             self.file_md = gui.add_markdown("")
+        self.train: TrainPanel | None = None
+        if runs is not None:
+            with tabs.add_tab("Train", viser.Icon.BARBELL):
+                self.train = TrainPanel(gui, sandbox, runs, self.notify, viewer_url or (lambda: None))
         server.scene.on_click()(self.tools.on_click)
 
     # ----------------------------------------------------------------- callbacks
@@ -314,6 +344,37 @@ class SandboxGui:
     def _loop_changed(self, e) -> None:
         if e.client is not None:
             self.sb.set_loop(self.loop.value)
+
+    def _record_changed(self, e) -> None:
+        if e.client is None:
+            return
+        if self.record.value:
+            self.start_recording(None, e.client)
+        else:
+            self.stop_recording(e.client)
+
+    def start_recording(self, name: str | None = None, client=None) -> None:
+        """The Record toggle turned on: record from the frame shown now."""
+        try:
+            path = self.recorder.start(name)
+        except RecordingError as err:
+            self.notify("error", f"recording refused: {err}", client)
+            self.record.value = False
+            return
+        self.record_md.content = f"Recording to `{path.name}` (the file appears when you stop)."
+        self.notify("info", f"recording to {path.name}", client)
+
+    def stop_recording(self, client=None) -> None:
+        rec = self.recorder.stop()
+        if self.record.value:
+            self.record.value = False
+        if rec is not None:
+            self.record_md.content = f"Saved `{rec.path.name}` ({rec.frames} frames): open it from the landing page's Recordings."
+            self.notify("info", f"saved {rec.path.name} ({rec.frames} frames)", client)
+
+    def _reload_changed(self, e) -> None:
+        if e.client is not None:
+            self.sb.set_reload_mode(next(m for m, label in RELOAD_LABELS.items() if label == self.reload.value))
 
     def _robot_changed(self, e) -> None:
         if e.client is not None:
@@ -425,6 +486,11 @@ class SandboxGui:
             self.seed.value = sb.seed
         if len(set(s.policies)) == 1 and self.policy.value != s.policies[0] and s.policies[0] in self.policy.options:
             self.policy.value = s.policies[0]
+        if self.reload.value != RELOAD_LABELS[sb.reload_mode]:
+            self.reload.value = RELOAD_LABELS[sb.reload_mode]
+        runs = run_policies_text(sb.run_policies())
+        if self.runs_md.content != runs:
+            self.runs_md.content = runs
         m = sb.metrics()
         state = "playing" if s.playing else ("episode over" if s.episode_over else "paused")
         self.status_md.content = (
@@ -464,6 +530,24 @@ class SandboxGui:
             self.load_dd.options = files
 
 
+RELOAD_LABELS = {"episode": "at the next episode", "now": "at once"}  # sandbox reload mode -> dropdown label
+
+
+def run_policies_text(runs: list[RunPolicyState]) -> str:
+    """Which checkpoint of its run each ``run:NAME`` policy in use runs ('' when none)."""
+    rows = []
+    for r in runs:
+        step = "no step recorded" if r.step is None else f"step {r.step:,}"
+        written = time.strftime("%H:%M:%S", time.localtime(r.modified))
+        line = f"- **{r.name}** (robots {', '.join(map(str, r.robots))}): {step}, checkpoint written {written}"
+        if r.pending:
+            line += f"; step {'?' if r.pending_step is None else f'{r.pending_step:,}'} waits for the next episode"
+        if r.error:
+            line += f"  \n  newest file not loaded: {r.error}"
+        rows.append(line)
+    return "" if not rows else "Run policies (latest checkpoint of a training run):\n" + "\n".join(rows)
+
+
 def unreadable_text(problems: dict[str, str]) -> str:
     """The note under the policy dropdown on checkpoints left out of it ('' when none)."""
     if not problems:
@@ -472,4 +556,4 @@ def unreadable_text(problems: dict[str, str]) -> str:
     return f"Checkpoints that cannot be loaded (not in the list):\n{rows}"
 
 
-__all__ = ["EditorTools", "SandboxGui", "TOOLS", "unreadable_text"]
+__all__ = ["EditorTools", "RELOAD_LABELS", "SandboxGui", "TOOLS", "run_policies_text", "unreadable_text"]

@@ -18,6 +18,15 @@ simulator runs with ``auto_reset=False`` so that the final frame can be shown.
 Actions are computed one step ahead: right after a reset or a step, each policy acts on the
 observation of the state now shown, so the attention edges drawn are the ones the policy used
 for the state on screen, and "step" then applies those actions.
+
+Live reload: a robot's policy can be ``run:NAME``, the latest policy export of a training run
+(``runs/NAME/policy.pt``, which the trainer replaces by a rename at every checkpoint, so a
+reader never sees half a file). :meth:`Sandbox.check_runs` (the tick thread calls it about once a
+second, playing or paused) stats the file of each such policy in use; a new version is loaded
+at once, and swapped in at the start of the next episode (reload mode "episode", the default) or
+right away (mode "now"), after which the robots act again on the state shown. A version that
+fails to load keeps the old weights and is reported once. The training step the weights come
+from (the export's ``progress.global_step``) is shown in :meth:`Sandbox.world_state`.
 """
 
 from __future__ import annotations
@@ -25,13 +34,16 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from hamron.policy.base import Policy
+from hamron.policy.checkpoint import CheckpointError, build_net, check_compatible, read_checkpoint
 from hamron.policy.hamron_net import HamronPolicy
 from hamron.policy.registry import load_policy
+from hamron.sim.config import SimConfig
 from hamron.sim.metrics import COLLISIONS, EpisodeLog, intrusion_percent, outcome_counts
 from hamron.sim.observation import Observation, node_trajectory
 from hamron.sim.scenario import Scenario
@@ -40,14 +52,70 @@ from hamron.sim.spawn import GenerationError
 from hamron.sim.state import OUTCOME_NAMES, RUNNING, SUCCESS, TIMEOUT, State
 
 from . import editor
-from .catalog import FALLBACK_POLICY, Catalog
-from .schema import HumanState, LiveMetrics, ObstacleState, RobotState, Totals, WallState, WorldState
+from .catalog import FALLBACK_POLICY, Catalog, is_run_policy
+from .schema import HumanState, LiveMetrics, ObstacleState, RobotState, RunPolicyState, Totals, WallState, WorldState
 
 RESEED_TRIES = 20  # seeds tried when a random draw fails
 TRAIL_LENGTH = 16  # positions kept per body for the trails
 STATUS_TEXT = {RUNNING: "running", SUCCESS: "arrived", TIMEOUT: "timeout"} | {
     c: "collided (" + OUTCOME_NAMES[c].removeprefix("collision_") + ")" for c in COLLISIONS
 }
+
+RELOAD_MODES = ("episode", "now")  # when a new policy.pt of a run:NAME policy replaces the weights in use
+MISSING = (-1, -1, -1)  # the stamp of a file that is not there
+# A file's version, from one stat: (st_ino, st_mtime_ns, st_size). The inode tells apart two
+# versions written within one tick of a coarse file-system clock: each write-then-rename
+# brings a new file (created while the old one still exists, so never with its inode).
+Stamp = tuple[int, int, int]
+
+
+def stamp_of(st) -> Stamp:
+    return st.st_ino, st.st_mtime_ns, st.st_size
+
+
+def file_stamp(path: Path) -> Stamp:
+    try:
+        return stamp_of(path.stat())
+    except OSError:
+        return MISSING
+
+
+@dataclass(frozen=True)
+class RunVersion:
+    """One version of a run's ``policy.pt``."""
+
+    stamp: Stamp
+    step: int | None  # progress.global_step of the export (None when the file has none)
+    modified: float  # the file's mtime (s since the epoch)
+
+
+@dataclass(frozen=True)
+class RunWatch:
+    """What the sandbox knows of the file behind one ``run:NAME`` policy. Replaced, never
+    changed, so that a failed scenario swap can put the old table back as it was."""
+
+    path: Path
+    loaded: RunVersion  # the version whose weights the robots run
+    pending: tuple[Policy, RunVersion] | None = None  # a newer version, loaded, waiting for the next episode
+    failed: Stamp | None = None  # the newest version that failed to load (reported once)
+    error: str | None = None  # why it failed
+
+
+def load_run_policy(path: Path, sim: SimConfig, name: str) -> tuple[HamronPolicy, RunVersion]:
+    """A ready-to-act policy from a run's ``policy.pt`` and the version it came from, from one
+    read of the file. CheckpointError (one line) when it cannot be used here."""
+    try:
+        st = path.stat()  # before the read: a rename in between shows as a newer version at the next check
+    except OSError as e:
+        raise CheckpointError(f"{path}: {e.strerror or e}") from None
+    data = read_checkpoint(path)
+    net = build_net(data, path)
+    check_compatible(net.cfg, sim, path)
+    policy = HamronPolicy(sim, net, deterministic=True)
+    policy.name = f"hamron:{name}"
+    progress = data.get("progress")
+    step = progress.get("global_step") if isinstance(progress, dict) else None
+    return policy, RunVersion(stamp_of(st), step if isinstance(step, int) else None, st.st_mtime)
 
 
 def sandbox_scenario(sc: Scenario) -> Scenario:
@@ -112,6 +180,7 @@ class Sandbox:
         self.catalog = Catalog() if catalog is None else catalog
         self._frame_listeners: list[Callable[[WorldSnapshot], None]] = []
         self._message_listeners: list[Callable[[str, str], None]] = []
+        self._frame_hooks: list[Callable[[WorldSnapshot], None]] = []  # every frame, published or not
         self.playing = False
         self.speed = 1.0  # x real time
         self.loop = False
@@ -120,6 +189,8 @@ class Sandbox:
         self.episodes_finished = 0
         self.tick_times: list[float] = []
         self.policies: dict[str, Policy] = {}  # loaded policies by name
+        self.runs: dict[str, RunWatch] = {}  # the file behind each loaded run:NAME policy
+        self.reload_mode = "episode"  # RELOAD_MODES
         self.default_policy = FALLBACK_POLICY  # the policy of robots an edit adds
         self.generation = editor.generation_of(scenario)  # what "randomise" draws from
         # The world; _install replaces it when the scenario changes.
@@ -163,6 +234,10 @@ class Sandbox:
         fresh = old_cfg != self.sim.cfg  # policies hold the simulator settings: rebuild if they changed
         R = self.sim.R
         self.policy_specs = [self.policy_specs[i] if i < len(self.policy_specs) else self.default_policy for i in range(R)]
+        if fresh:  # run policies no robot runs are loaded again when chosen again, for these settings
+            for spec in [s for s in self.runs if s not in self.policy_specs]:
+                del self.runs[spec]
+                self.policies.pop(spec, None)
         # A learned policy must still fit the (maybe new) sensor settings.
         for spec in set(self.policy_specs):
             try:
@@ -175,8 +250,14 @@ class Sandbox:
         self.layout += 1
 
     def _policy(self, spec: str, fresh: bool = False) -> Policy:
+        if not fresh and spec in self.policies:  # no catalog look-up per tick
+            return self.policies[spec]
         name, target = self.catalog.resolve_policy(spec)
-        if fresh or name not in self.policies:
+        if is_run_policy(name):
+            policy, version = load_run_policy(Path(target), self.sim.cfg, name)
+            self.runs[name] = RunWatch(Path(target), version)
+            self.policies[name] = policy
+        else:
             self.policies[name] = load_policy(target, self.sim.cfg)
         return self.policies[name]
 
@@ -201,6 +282,9 @@ class Sandbox:
         name, _ = self.catalog.resolve_policy(spec)
         if robot is not None and not 0 <= robot < self.sim.R:
             raise IndexError(f"robot {robot}: this scenario has robots 0..{self.sim.R - 1}")
+        if is_run_policy(name) and name in self.runs:  # a run chosen again: its newest weights, now
+            self._apply_pending_locked(name)
+            self._check_run_locked(name, at_once=True)
         self._policy(name, fresh=name not in self.policies)  # load (and check) before assigning
         if robot is None:
             self.policy_specs = [name] * self.sim.R
@@ -227,6 +311,89 @@ class Sandbox:
                 self.keep[idx] = pol.last_keep
                 self.learned[idx] = True
         self.actions = actions
+
+    # -------------------------------------------------------------- live reload
+    def set_reload_mode(self, mode: str) -> None:
+        """When a new version of a ``run:NAME`` policy file replaces the weights in use: at the
+        start of the next episode ("episode") or at once ("now"; a version already waiting is
+        swapped in now). ValueError for another mode."""
+        if mode not in RELOAD_MODES:
+            raise ValueError(f"reload mode {mode!r}: use one of {', '.join(RELOAD_MODES)}")
+        with self.lock:
+            self.reload_mode = mode
+            if mode == "now" and any(self._apply_pending_locked(spec) for spec in self._runs_in_use()):
+                self._act_again_locked()
+            self._publish()
+
+    def check_runs(self) -> bool:
+        """Look at the ``policy.pt`` of each ``run:NAME`` policy in use (one stat each) and load
+        a version not seen before: its weights replace those in use at once in "now" mode, else
+        at the start of the next episode. A version that cannot be loaded keeps the old weights
+        and is reported once (a notification). Returns True when the weights in use changed; the
+        frame is republished whenever something changed."""
+        with self.lock:
+            seen = [self._check_run_locked(spec, at_once=self.reload_mode == "now") for spec in self._runs_in_use()]
+            swapped = "swapped" in seen
+            if swapped:
+                self._act_again_locked()
+            if any(seen):
+                self._publish()
+            return swapped
+
+    def _runs_in_use(self) -> list[str]:
+        return [spec for spec in dict.fromkeys(self.policy_specs) if spec in self.runs]
+
+    def _check_run_locked(self, spec: str, at_once: bool) -> str | None:
+        """Load the run policy's file if it changed: 'swapped' (weights replaced), 'pending'
+        (loaded, for the next episode), 'failed' (reported), or None (nothing new)."""
+        w = self.runs[spec]
+        stamp = file_stamp(w.path)
+        if stamp in (w.loaded.stamp, w.failed) or (w.pending is not None and stamp == w.pending[1].stamp):
+            return None
+        try:
+            policy, version = load_run_policy(w.path, self.sim.cfg, spec)
+        except (CheckpointError, ValueError, OSError) as e:
+            self.runs[spec] = replace(w, failed=stamp, error=str(e))
+            step = "" if w.loaded.step is None else f" of step {w.loaded.step}"
+            self.notify("warning", f"{spec}: its new policy file could not be loaded; the robots keep the weights{step} ({e})")
+            return "failed"
+        if at_once:
+            self.policies[spec] = policy
+            self.runs[spec] = RunWatch(w.path, version)
+            return "swapped"
+        self.runs[spec] = replace(w, pending=(policy, version), failed=None, error=None)
+        return "pending"
+
+    def _apply_pending_locked(self, spec: str) -> bool:
+        """Swap in the waiting version of a run policy, if any (the newest failure stays on show)."""
+        w = self.runs[spec]
+        if w.pending is None:
+            return False
+        policy, version = w.pending
+        self.policies[spec] = policy
+        self.runs[spec] = replace(w, loaded=version, pending=None)
+        return True
+
+    def _act_again_locked(self) -> None:
+        """After weights changed mid-episode: recurrent state starts over and every robot acts
+        again on the state shown (as :meth:`set_policy` does)."""
+        for p in self.policies.values():
+            p.reset()
+        self._act_locked()
+
+    def run_policies(self) -> list[RunPolicyState]:
+        """The ``run:NAME`` policies robots run now: the step of the weights in use, the version
+        waiting for the next episode, the last load error."""
+        with self.lock:
+            out = []
+            for spec in self._runs_in_use():
+                w = self.runs[spec]
+                out.append(RunPolicyState(
+                    name=spec, path=str(w.path), step=w.loaded.step, modified=w.loaded.modified,
+                    pending_step=None if w.pending is None else w.pending[1].step, pending=w.pending is not None,
+                    error=w.error, robots=[i for i, s in enumerate(self.policy_specs) if s == spec],
+                ))  # fmt: skip
+            return out
 
     # ------------------------------------------------------------------ playback
     def play(self) -> None:
@@ -298,9 +465,12 @@ class Sandbox:
         self.robot_trail = [self.state.robot_pos[0].copy()]
         self.human_trail = [self.state.human_pos[0].copy()]
         self.terms = np.zeros((0, R, len(REWARD_TERMS)))
+        for spec in self._runs_in_use():  # between episodes: newer weights of run policies come in
+            self._apply_pending_locked(spec)
         for p in self.policies.values():
             p.reset()
         self._act_locked()
+        self._frame_reached()
 
     def _next_episode_locked(self) -> None:
         seed = self.seed + 1 if not editor.is_fixed(self.scenario) else self.seed
@@ -337,6 +507,14 @@ class Sandbox:
             self.actions = np.zeros((self.sim.R, 2))
         else:
             self._act_locked()
+        self._frame_reached()
+
+    def _frame_reached(self) -> None:
+        """Hand the frame hooks the world as it is now (a step done, or an episode begun)."""
+        if self._frame_hooks:
+            snap = self.snapshot()
+            for fn in list(self._frame_hooks):
+                fn(snap)
 
     def tick(self) -> bool:
         """One tick of the playback loop (the tick thread calls it at ``speed / dt`` Hz)."""
@@ -414,7 +592,7 @@ class Sandbox:
 
     def _swap_locked(self, scenario: Scenario) -> None:
         keys = ("scenario", "sim", "policy_specs", "layout", "node_kind", "node_index", "selected")
-        old = {k: getattr(self, k) for k in keys} | {"policies": dict(self.policies)}
+        old = {k: getattr(self, k) for k in keys} | {"policies": dict(self.policies), "runs": dict(self.runs)}
         try:
             self._install(scenario)
             self._reset_locked(self.seed)
@@ -438,10 +616,18 @@ class Sandbox:
         with self.lock:
             self._message_listeners.append(fn)
 
+    def on_frame(self, fn: Callable[[WorldSnapshot], None]) -> None:
+        """Call ``fn(snapshot)`` (with the lock held) for every frame the world goes through: each
+        step and each episode's start, also the steps of one ``step(n)`` that publishes once.
+        For recording; drawing listens with :meth:`add_listener`."""
+        with self.lock:
+            self._frame_hooks.append(fn)
+
     def clear_listeners(self) -> None:
         with self.lock:
             self._frame_listeners.clear()
             self._message_listeners.clear()
+            self._frame_hooks.clear()
 
     def notify(self, level: str, text: str) -> None:
         """Tell the user something (the message listeners show it)."""
@@ -510,6 +696,7 @@ class Sandbox:
                     radius=float(st.robot_radius[0, i]), active=bool(st.robot_active[0, i]),
                     status=STATUS_TEXT[int(self.status[i])], outcome=OUTCOME_NAMES[int(self.status[i])],
                     policy=self.policy_specs[i], learned=bool(self.learned[i]),
+                    policy_step=self.runs[self.policy_specs[i]].loaded.step if self.policy_specs[i] in self.runs else None,
                 )
                 for i in range(self.sim.R)
             ]  # fmt: skip
@@ -521,11 +708,14 @@ class Sandbox:
             return WorldState(
                 scenario=sc.name, fixed=editor.is_fixed(sc), arena_size=sc.arena_size, seed=self.seed,
                 playing=self.playing, speed=self.speed, loop=self.loop, selected=self.selected,
-                layout=self.layout, robots=robots, humans=humans,
+                layout=self.layout, robots=robots, humans=humans, reload=self.reload_mode, run_policies=self.run_policies(),
                 obstacles=[ObstacleState(index=k, position=r(o[:2]), radius=round(float(o[2]), 4)) for k, o in enumerate(st.obstacles[0])],
                 walls=[WallState(index=k, start=r(w[:2]), end=r(w[2:]), border=k < 4) for k, w in enumerate(st.walls[0])],
                 metrics=self.metrics(),
             )  # fmt: skip
 
 
-__all__ = ["STATUS_TEXT", "Sandbox", "WorldSnapshot", "sandbox_scenario", "sandbox_simulator"]
+__all__ = [
+    "RELOAD_MODES", "STATUS_TEXT", "RunVersion", "RunWatch", "Sandbox", "WorldSnapshot", "file_stamp", "load_run_policy",
+    "sandbox_scenario", "sandbox_simulator",
+]  # fmt: skip

@@ -33,6 +33,9 @@ class RobotState(HumanState):
     outcome: str = Field(description="The simulator's outcome name ('running', 'success', 'collision_human', ...).")
     policy: str
     learned: bool = Field(description="The robot's policy exposes attention and keep (a HAMRON checkpoint).")
+    policy_step: int | None = Field(
+        None, description="For a run:NAME policy: the training step (progress.global_step) its weights come from; null otherwise."
+    )
 
 
 class ObstacleState(BaseModel):
@@ -78,6 +81,20 @@ class LiveMetrics(BaseModel):
     tick_rate: float = Field(description="Measured ticks per second over the last ticks (0 when paused).")
 
 
+class RunPolicyState(BaseModel):
+    """A ``run:NAME`` policy that robots run: the latest checkpoint of a training run, reloaded
+    when the run writes a new one."""
+
+    name: str = Field(description="'run:NAME'.")
+    path: str = Field(description="The file watched (runs/NAME/policy.pt).")
+    step: int | None = Field(description="Training step (progress.global_step) of the weights in use; null when the file has none.")
+    modified: float = Field(description="Modification time of the file version in use (s since the epoch).")
+    pending: bool = Field(False, description="A newer version is loaded and replaces the weights at the start of the next episode.")
+    pending_step: int | None = Field(None, description="Training step of that newer version.")
+    error: str | None = Field(None, description="Why the newest version of the file could not be loaded (the old weights stay in use).")
+    robots: list[int] = Field(description="The robots that run it.")
+
+
 class WorldState(BaseModel):
     """The live world (``GET /api/state``)."""
 
@@ -95,6 +112,10 @@ class WorldState(BaseModel):
     obstacles: list[ObstacleState]
     walls: list[WallState]
     metrics: LiveMetrics
+    reload: Literal["episode", "now"] = Field(
+        "episode", description="When a run:NAME policy takes a new checkpoint: at the start of the next episode, or at once."
+    )
+    run_policies: list[RunPolicyState] = Field(default_factory=list, description="The run:NAME policies in use.")
 
 
 class Stepped(WorldState):
@@ -139,9 +160,62 @@ class RecordingEntry(BaseModel):
     modified: float
 
 
+class RecordingOpened(BaseModel):
+    name: str
+    url: str = Field(description="The Rerun web viewer page showing the recording (127.0.0.1).")
+
+
+class RecordingState(BaseModel):
+    recording: str | None = Field(description="The sandbox recording in progress (recordings/NAME.rrd), None when not recording.")
+    path: str | None = Field(None, description="The file it becomes (complete once stopped).")
+    frames: int = Field(0, description="Frames recorded so far (or in the recording just stopped).")
+
+
 class Policies(BaseModel):
-    policies: list[str] = Field(description="Every policy a robot can run: the baselines, then the checkpoints.")
+    policies: list[str] = Field(
+        description="Every policy a robot can run: the baselines, the checkpoints, then run:NAME for each training run with a checkpoint."
+    )
     best: str = Field(description="The policy the sandbox opens with.")
+
+
+# ---------------------------------------------------------------------------------- runs
+RunState = Literal["running", "stopped", "finished", "failed"]
+
+
+class RunPoint(BaseModel):
+    step: int
+    success_rate: Finite
+    collision_rate: Finite
+
+
+class RunEntry(BaseModel):
+    """A training run (``runs/NAME``): what its progress file and its process say now."""
+
+    name: str
+    status: RunState = Field(description="running; stopped (resumable); finished; failed (its process died or the run failed: see log_tail).")
+    step: int | None = Field(description="Robot-steps trained (None before the first update).")
+    total_steps: int | None = Field(description="The run's budget in robot-steps.")
+    sps: Finite = Field(description="Robot-steps per second of the last update.")
+    sps_mean: Finite = Field(description="Robot-steps per second over the run's current session.")
+    success_rate: Finite = Field(description="Training success rate over the last updates.")
+    collision_rate: Finite = Field(description="Training collision rate over the last updates.")
+    eta_s: Finite = Field(description="Seconds to the budget at the current speed.")
+    last_checkpoint_step: int | None
+    updated_at: Finite = Field(description="When the progress file was last written (s since the epoch).")
+    losses: dict[str, Finite] = Field(description="The last update's losses.")
+    history: list[RunPoint] = Field(description="The training rates over the run (a small curve, at most a few hundred points).")
+    scenario: str | None
+    robots: int | None
+    seed: int | None
+    pid: int | None
+    resumable: bool = Field(description="A checkpoint is on disk and the run does not run: POST /api/runs/NAME/resume.")
+    policy: str | None = Field(description="'run:NAME' once the run has written a checkpoint (a robot can run it), else None.")
+    launched_by_sandbox: bool = Field(description="Started by a sandbox (it wrote runs/NAME/run.json); else by hamron train from a shell.")
+    stop_requested: bool = Field(description="A stop was sent; the run saves and exits after its current update.")
+    exit_code: int | None = Field(description="The process's exit status, when this sandbox started it and it ended.")
+    log: str = Field(description="The run's log file.")
+    log_tail: list[str] | None = Field(description="The last lines of train.log, for a failed run.")
+    viewer_url: str | None = Field(description="The live Rerun web viewer the sandbox's runs stream to (None when none runs).")
 
 
 # -------------------------------------------------------------------------------- errors
@@ -196,7 +270,8 @@ class EntityDeleted(BaseModel):
 
 __all__ = [
     "CheckpointEntry", "EntityDeleted", "EntityPlaced", "Finite", "HumanState", "Info", "LiveMetrics",
-    "ObstacleState", "Policies", "PolicySet", "Problem", "RecordingEntry", "RobotState", "ScenarioDeleted",
+    "ObstacleState", "Policies", "PolicySet", "Problem", "RecordingEntry", "RecordingOpened", "RecordingState", "RobotState", "RunEntry", "RunPoint", "RunPolicyState",
+    "ScenarioDeleted",
     "ScenarioEntry", "ScenarioSaved", "Stepped", "Totals", "ValidationIssue", "ValidationProblem", "WallState",
     "WorldState",
 ]  # fmt: skip

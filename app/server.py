@@ -16,18 +16,34 @@ from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from hamron.policy.checkpoint import CheckpointError
+from hamron.recording.review import ViewerHub
 from hamron.shipped import package_dir
 from hamron.sim.config import SEED_MAX
 from hamron.sim.scenario import Scenario, ScenarioError, check_name
+from hamron.train.config import CHANGEABLE_ON_RESUME, TrainConfig
 from hamron.workspace import Workspace
 
 from . import editor
 from .auth import WriteGuard
 from .catalog import DEFAULT_SCENARIO, Catalog, ReadOnlyError
 from .editor import EditError
+from .recorder import BadRecordingName, RecordingConflict, SandboxRecorder
+from .runs import (
+    DEFAULT_NICE,
+    LIVE,
+    LOG_FILE,
+    RunBusy,
+    RunConflict,
+    RunExists,
+    RunManager,
+    RunRequestError,
+    RunStatus,
+    UnknownRun,
+    request_config,
+)
 from .sandbox import Sandbox
 from .scene import Overlays
 from .schema import (
@@ -39,6 +55,10 @@ from .schema import (
     PolicySet,
     Problem,
     RecordingEntry,
+    RecordingOpened,
+    RecordingState,
+    RunEntry,
+    RunPoint,
     ScenarioDeleted,
     ScenarioEntry,
     ScenarioSaved,
@@ -61,7 +81,7 @@ Seed = Annotated[int, Field(ge=0, le=SEED_MAX)]
 
 class PolicyIn(_Body):
     robot: Annotated[int, Field(ge=0)] | Literal["all"] = Field("all", description="A robot index, or 'all'.")
-    policy: str = Field(description="'straight', 'social_force', 'orca' or a checkpoint name (GET /api/checkpoints).")
+    policy: str = Field(description="'straight', 'social_force', 'orca', a checkpoint name (GET /api/checkpoints) or 'run:NAME': the latest checkpoint of a training run.")
 
 
 class StepIn(_Body):
@@ -76,6 +96,13 @@ class SettingsIn(_Body):
     speed: float | None = Field(None, gt=0, le=100, description="Playback speed (x real time).")
     loop: bool | None = Field(None, description="Start the next episode when one ends.")
     selected: int | None = Field(None, ge=0, description="The robot whose view the scene shows.")
+    reload: Literal["episode", "now"] | None = Field(
+        None, description="When a run:NAME policy takes a new checkpoint: at the start of the next episode (the default), or at once."
+    )
+
+
+class RecordIn(_Body):
+    name: str | None = Field(None, max_length=64, description="recordings/NAME.rrd (a new name; default: the scenario and the time).")
 
 
 class LoadIn(_Body):
@@ -103,11 +130,46 @@ class WallIn(_Body):
 
 EntityIn = Annotated[ObstacleIn | AgentIn | WallIn, Field(discriminator="kind")]
 
+RUN_FIELDS = ("scenario", "robots", "total_steps", "seed")  # TrainConfig fields RunIn names itself
+
+
+def optional_fields(names) -> dict:
+    """TrainConfig's fields ``names`` as optional body fields (None: the trainer's default), with
+    their types, bounds and descriptions, so that the OpenAPI page documents them."""
+    out = {}
+    for name in names:
+        f = TrainConfig.model_fields[name]
+        typ = Annotated[(f.annotation, *f.metadata)] if f.metadata else f.annotation
+        out[name] = (typ | None, Field(None, description=f"{f.description} (default: {f.default})"))
+    return out
+
+
+RunIn = create_model(
+    "RunIn",
+    __base__=_Body,
+    __doc__="A training run to start: its name, what it trains on, its budget; any other TrainConfig field overrides the default.",
+    name=(str, Field(max_length=64, description="The run's folder: runs/NAME (letters, digits, '_' and '-').")),
+    scenario=(str, Field(LIVE, max_length=200, description="A scenario name (GET /api/scenarios), or 'live': the scene being edited (saved as runs/NAME/scenario.json).")),
+    robots=(int | None, Field(None, ge=1, le=64, description="Robots per environment (default: the scenario's).")),
+    steps=(int, Field(200_000, ge=1, le=10**10, description="The budget in robot-steps.")),
+    seed=(Seed, Field(0, description="Seed of the environments, the initialisation and sampling.")),
+    resume=(bool, Field(False, description="The name is an existing run: resume it instead (only steps and the fields resumes may change apply).")),
+    **optional_fields(n for n in TrainConfig.model_fields if n not in RUN_FIELDS),
+)
+
+ResumeIn = create_model(
+    "ResumeIn",
+    __base__=_Body,
+    __doc__="What a resumed run may change (all optional).",
+    steps=(int | None, Field(None, ge=1, le=10**10, description="A new budget in robot-steps.")),
+    **optional_fields(sorted(CHANGEABLE_ON_RESUME - {"total_steps"})),
+)
+
 
 ERROR_SHAPES = {
     400: (Problem, "The body cannot be read (not UTF-8 JSON)"),
     404: (Problem, "Nothing by that name"),
-    409: (Problem, "The item cannot be changed (shipped, or the world refuses)"),
+    409: (Problem, "The item cannot be changed (shipped, the world refuses, a run that is busy or exists)"),
     422: (ValidationProblem, "Refused: the fields named in detail"),
     401: (Problem, "A write without the token (only on a server with one: app/auth.py)"),
 }
@@ -159,17 +221,23 @@ def _name(name: str) -> str:
 
 # -------------------------------------------------------------------------------- app
 class TickThread(threading.Thread):
-    """Runs ``sandbox.tick()`` at ``speed / dt`` Hz; also refreshes the checkpoint list."""
+    """Runs ``sandbox.tick()`` at ``speed / dt`` Hz; also refreshes the checkpoint list, and about
+    once a second (playing or paused) looks for new checkpoints of the ``run:NAME`` policies in use."""
 
-    def __init__(self, sandbox: Sandbox, on_refresh: Callable[[], None] | None = None):
+    run_check_s = 1.0  # a stat per run policy in use: cheap, but not worth doing at every tick
+
+    def __init__(self, sandbox: Sandbox, on_refresh: Callable[[], None] | None = None, on_runs: Callable[[], None] | None = None):
+        """``on_refresh``: every CHECKPOINT_REFRESH_S; ``on_runs``: with the run check, about once a second."""
         super().__init__(name="hamron-sandbox-tick", daemon=True)
         self.sb = sandbox
         self.on_refresh = on_refresh
+        self.on_runs = on_runs
         self.stopping = threading.Event()
 
     def run(self) -> None:
         next_t = time.perf_counter()
-        last_refresh = time.perf_counter()
+        last_refresh = last_run_check = time.perf_counter()
+        run_check_error = None
         while not self.stopping.is_set():
             now = time.perf_counter()
             if now >= next_t:
@@ -182,6 +250,17 @@ class TickThread(threading.Thread):
                 last_refresh = now
                 with contextlib.suppress(Exception):
                     self.on_refresh()
+            if now - last_run_check >= self.run_check_s:
+                last_run_check = now
+                try:
+                    self.sb.check_runs()
+                except Exception as e:  # keep the loop alive; say so once per distinct failure
+                    if str(e) != run_check_error:
+                        run_check_error = str(e)
+                        self.sb.notify("error", f"checking the run policies failed: {type(e).__name__}: {e}")
+                if self.on_runs is not None:
+                    with contextlib.suppress(Exception):  # a run folder changing under us: the next second reads it again
+                        self.on_runs()
             self.stopping.wait(max(0.0, min(next_t - time.perf_counter(), 0.05)))
 
     def stop(self) -> None:
@@ -202,6 +281,9 @@ def create_app(
     tick: bool = True,
     autoplay: bool = False,
     token: str | None = None,
+    max_runs: int = 1,
+    run_nice: int = DEFAULT_NICE,
+    live_viewer: bool = True,
 ) -> FastAPI:
     """The sandbox app. ``scenario``: a name, a JSON file or a Scenario; ``policy``: the policy of
     every robot (default: the best checkpoint, see :meth:`Catalog.best_checkpoint`);
@@ -209,7 +291,10 @@ def create_app(
     the current folder), beside the shipped, read-only ones. The viser server
     (``viser_host`` defaults to ``host``) starts in the lifespan, as does the tick thread
     (``tick=False`` leaves stepping to the API, for tests). With a ``token``, API requests that
-    write need ``Authorization: Bearer TOKEN`` (``app/auth.py``); reads stay open."""
+    write need ``Authorization: Bearer TOKEN`` (``app/auth.py``); reads stay open. Training runs
+    (``/api/runs``, :mod:`app.runs`) are child processes, at most ``max_runs`` at once, at CPU
+    priority ``run_nice``; with ``live_viewer`` they stream to one local Rerun web viewer, started
+    with the first run (recordings opened for review show in it too)."""
     cat = Catalog(workspace)
     sb = Sandbox(cat.load_scenario(scenario), catalog=cat, policy=policy, seed=seed)
 
@@ -222,13 +307,14 @@ def create_app(
 
         server = viser.ViserServer(host=viser_host or host, port=viser_port, label="hamron sandbox", verbose=False)
         scene = SceneView(server, overlays)
-        gui = SandboxGui(server, sb, scene)
+        gui = SandboxGui(server, sb, scene, runs=runs, viewer_url=live_viewer_url, recorder=recorder)
+        sb.on_frame(recorder)
         sb.add_listener(scene.update)
         sb.add_listener(gui.refresh)
         sb.on_message(gui.notify)
         if autoplay:
             sb.play()
-        thread = TickThread(sb, on_refresh=gui.refresh_lists) if tick else None
+        thread = TickThread(sb, on_refresh=gui.refresh_lists, on_runs=gui.train.refresh) if tick else None
         if thread:
             thread.start()
         app.state.viser = server
@@ -241,7 +327,9 @@ def create_app(
             if thread:
                 thread.stop()
             sb.clear_listeners()
+            recorder.stop()  # a recording in progress is finished, not lost
             server.stop()
+            viewers.close()  # the viewer's process; the runs go on (they outlive the sandbox)
 
     app = FastAPI(
         title="hamron sandbox",
@@ -252,8 +340,29 @@ def create_app(
         dependencies=[Depends(WriteGuard(token))],  # writes need ``token`` when one is set (app/auth.py)
         responses=errors(401) if token else None,
     )
+    viewers = ViewerHub()  # starts nothing until a run or a review needs a viewer
+    recorder = SandboxRecorder(sb, cat.workspace.recordings)
+
+    def run_viewer() -> str | None:
+        """The gRPC URL runs stream to (None without a live viewer, or when it cannot start)."""
+        if not live_viewer:
+            return None
+        try:
+            return viewers.live().grpc_url
+        except (OSError, RuntimeError) as e:  # training goes on without the live view
+            sb.notify("warning", f"the live Rerun viewer could not start ({e}); the run records to its train.rrd only")
+            return None
+
+    def live_viewer_url() -> str | None:
+        """The live viewer's page, once a run (or a review) started it."""
+        return viewers.live().web_url if live_viewer and viewers.processes else None
+
+    runs = RunManager(cat.workspace.runs, cat.workspace.root, max_runs=max_runs, nice=run_nice, viewer_url=run_viewer)
     app.state.sandbox = sb
     app.state.catalog = cat
+    app.state.runs = runs
+    app.state.viewers = viewers
+    app.state.recorder = recorder
     app.state.token = token
     app.state.host = host
     app.state.viser_host = viser_host or host
@@ -358,9 +467,51 @@ def create_app(
     def policies() -> Policies:
         return Policies(policies=cat.policy_names(), best=sb.best_policy())
 
-    @app.get("/api/recordings", summary="Rerun recordings (.rrd) of training runs and checkpoints")
+    @app.get("/api/recordings", summary="Rerun recordings (.rrd) of training runs, checkpoints and the sandbox")
     def recordings() -> list[RecordingEntry]:
         return [RecordingEntry.model_validate(e) for e in cat.recordings()]
+
+    @app.post(
+        "/api/recordings/{name:path}/open", summary="Serve a recording in the local Rerun web viewer; returns the page to open",
+        responses=errors(404, 409),
+    )  # fmt: skip
+    def open_recording(name: str) -> RecordingOpened:
+        entry = next((e for e in cat.recordings() if e["name"] == name), None)  # by name only: never a path from the request
+        if entry is None:
+            raise HTTPException(404, f"unknown recording {name!r} (GET /api/recordings lists them)")
+        try:
+            url = viewers.open(Path(entry["path"]))
+        except (OSError, RuntimeError, ValueError) as e:
+            raise HTTPException(409, f"the Rerun viewer could not open {name}: {e}") from None
+        return RecordingOpened(name=name, url=url)
+
+    def recording_state(rec=None) -> RecordingState:
+        if rec is None:
+            rec = recorder.current
+        if rec is None:
+            return RecordingState(recording=None)
+        return RecordingState(recording=rec.path.stem if not rec.closed else None, path=str(rec.path), frames=rec.frames)
+
+    @app.get("/api/recording", summary="The sandbox recording in progress")
+    def get_recording() -> RecordingState:
+        return recording_state()
+
+    @app.post("/api/recording/start", summary="Record the sandbox's episodes into recordings/NAME.rrd", status_code=201, responses=errors(400, 409, 422))
+    def start_recording(body: Annotated[RecordIn | None, Body()] = None) -> RecordingState:
+        try:
+            recorder.start((body or RecordIn()).name)
+        except BadRecordingName as e:
+            raise unprocessable(["body", "name"], str(e)) from None
+        except RecordingConflict as e:
+            raise HTTPException(409, str(e)) from None
+        return recording_state()
+
+    @app.post("/api/recording/stop", summary="Stop recording: the file appears, complete", responses=errors(409))
+    def stop_recording() -> RecordingState:
+        rec = recorder.stop()
+        if rec is None:
+            raise HTTPException(409, "not recording")
+        return recording_state(rec)
 
     # -------------------------------------------------------------------- state
     @app.get("/api/state", summary="The live world")
@@ -393,7 +544,7 @@ def create_app(
             raise unprocessable(["body", "seed"], str(e)) from None
         return sb.world_state()
 
-    @app.post("/api/sim/settings", summary="Playback speed, looping, selected robot", responses=errors(400, 422))
+    @app.post("/api/sim/settings", summary="Playback speed, looping, selected robot, run policies' reload", responses=errors(400, 422))
     def settings(body: SettingsIn) -> WorldState:
         if body.selected is not None:
             try:
@@ -404,6 +555,8 @@ def create_app(
             sb.set_speed(body.speed)
         if body.loop is not None:
             sb.set_loop(body.loop)
+        if body.reload is not None:
+            sb.set_reload_mode(body.reload)
         return sb.world_state()
 
     @app.post("/api/policy", summary="Set the policy of one robot or of all", responses=errors(400, 422))
@@ -456,6 +609,84 @@ def create_app(
         except EditError as e:
             raise unprocessable(["body"], str(e)) from None
         return sb.world_state()
+
+    # -------------------------------------------------------------------- runs
+    def run_entry(st: RunStatus) -> RunEntry:
+        p, cfg = st.progress, st.config or {}
+        return RunEntry(
+            name=st.name, status=st.status, step=p and p.step, total_steps=p.total_steps if p else cfg.get("total_steps"),
+            sps=p and p.sps, sps_mean=p and p.sps_mean, success_rate=p and p.success_rate, collision_rate=p and p.collision_rate,
+            eta_s=p.eta_s if p and st.status == "running" else None, last_checkpoint_step=p and p.last_checkpoint_step,
+            updated_at=p and p.updated_at, losses=p.losses if p else {}, history=[RunPoint(step=a, success_rate=b, collision_rate=c) for a, b, c in (p.history if p else [])],
+            scenario=cfg.get("scenario"), robots=cfg.get("robots"), seed=cfg.get("seed"), pid=st.pid, resumable=st.resumable,
+            policy=f"run:{st.name}" if st.has_policy else None, launched_by_sandbox=st.launched_by_sandbox,
+            stop_requested=st.stop_requested, exit_code=st.exit_code, log=str(runs.run_dir(st.name) / LOG_FILE),
+            log_tail=st.log_tail, viewer_url=live_viewer_url(),
+        )  # fmt: skip
+
+    def run_status(name: str) -> RunStatus:
+        try:
+            return runs.status(_name(name))
+        except UnknownRun as e:
+            raise HTTPException(404, str(e)) from None
+
+    def resume_run(name: str, changes: dict) -> RunEntry:
+        try:
+            return run_entry(runs.resume(name, changes))
+        except UnknownRun as e:
+            raise HTTPException(404, str(e)) from None
+        except (RunBusy, RunConflict) as e:
+            raise HTTPException(409, str(e)) from None
+        except ValueError as e:  # a setting a resumed run keeps (ResumeConflict), or out of range
+            raise unprocessable(["body"], str(e)) from None
+
+    @app.get("/api/runs", summary="Training runs (runs/NAME): status and progress")
+    def list_runs() -> list[RunEntry]:
+        return [run_entry(st) for st in runs.statuses()]
+
+    @app.get("/api/runs/{name}", summary="One training run", responses=errors(404, 422))
+    def get_run(name: str) -> RunEntry:
+        return run_entry(run_status(name))
+
+    @app.post(
+        "/api/runs", summary="Start a training run (a hamron train child process)", status_code=201,
+        responses={200: {"model": RunEntry, "description": "An existing run, resumed (resume: true)"}, **errors(400, 404, 409, 422)},
+    )  # fmt: skip
+    def start_run(body: RunIn, response: Response) -> RunEntry:
+        _name_in_body(body.name)
+        named = body.model_fields_set - {"name", "scenario", "steps", "resume"}  # what the request sets itself
+        given = {k: getattr(body, k) for k in sorted(named) if getattr(body, k) is not None}
+        if body.resume:
+            if not runs.exists(body.name):
+                raise HTTPException(404, f"unknown run {body.name!r}: nothing to resume")
+            response.status_code = 200
+            return resume_run(body.name, given | ({"total_steps": body.steps} if "steps" in body.model_fields_set else {}))
+        try:
+            config, live = request_config(cat, body.scenario, body.robots, body.steps, given, sb.editable_scenario)
+        except RunRequestError as e:
+            raise unprocessable(["body", *e.field], str(e)) from None
+        try:
+            return run_entry(runs.start(body.name, config, live_scenario=live))
+        except RunExists as e:
+            raise HTTPException(409, f"{e}: send resume: true to continue it") from None
+        except RunBusy as e:
+            raise HTTPException(409, str(e)) from None
+
+    @app.post("/api/runs/{name}/stop", summary="Stop a run (SIGTERM: it saves a checkpoint and exits)", responses=errors(404, 409, 422))
+    def stop_run(name: str) -> RunEntry:
+        run_status(name)
+        try:
+            return run_entry(runs.stop(name))
+        except RunConflict as e:
+            raise HTTPException(409, str(e)) from None
+
+    @app.post("/api/runs/{name}/resume", summary="Resume a stopped or failed run from its last checkpoint", responses=errors(400, 404, 409, 422))
+    def resume(name: str, body: Annotated[ResumeIn | None, Body()] = None) -> RunEntry:
+        run_status(name)
+        changes = {} if body is None else body.model_dump(exclude_none=True)
+        if "steps" in changes:
+            changes["total_steps"] = changes.pop("steps")
+        return resume_run(name, changes)
 
     return app
 

@@ -26,6 +26,7 @@ EDGE_LOW = (235, 165, 0)  # weak attention: amber
 EDGE_HIGH = (150, 0, 40)  # strong attention: dark crimson
 EDGE_DROPPED = (150, 150, 150)
 REWARD_TERMS = ("#d62728", "#2ca02c", "#1f77b4", "#9467bd")  # plots of hamron.sim.simulator.REWARD_TERMS, in order
+TRAINING_RATES = ("#59a14f", "#e15759")  # plots of the success and collision rates (ARRIVED, COLLIDED)
 
 
 def edge_color(weight: np.ndarray) -> np.ndarray:

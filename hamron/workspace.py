@@ -19,7 +19,8 @@ from pathlib import Path
 
 from hamron import shipped
 
-POLICY_FILE = "policy.pt"  # the policy export inside a checkpoint folder
+POLICY_FILE = "policy.pt"  # the policy export inside a checkpoint folder (and a run's latest policy)
+TRAINING_FILE = "checkpoint.pt"  # the full training state inside a run folder
 
 
 @dataclass(frozen=True)

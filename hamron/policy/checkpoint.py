@@ -35,11 +35,10 @@ import torch
 from hamron.files import atomic_write
 from hamron.policy.hamron_net import HamronNet, HamronNetConfig, HamronPolicy
 from hamron.sim.config import SimConfig
-from hamron.workspace import POLICY_FILE  # a policy export inside a checkpoint folder
+from hamron.workspace import POLICY_FILE, TRAINING_FILE  # re-exported: the files of checkpoint and run folders
 
 FORMAT_VERSION = 2  # 2: safe (tensors and plain data only); 1: pickled numpy arrays
 UNSAFE_FORMAT_VERSION = 1
-TRAINING_FILE = "checkpoint.pt"  # the full training state inside a run folder
 NDARRAY_TAG = "__ndarray__"
 PLAIN_SCALARS = (str, int, float, bool, type(None))
 

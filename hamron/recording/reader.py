@@ -1,4 +1,5 @@
-"""Reading a recording back: its recording id, entity paths, scalars and a JSON summary."""
+"""Reading a recording back: its recording id, entity paths, scalars, its blueprint's layout and a
+JSON summary."""
 
 from __future__ import annotations
 
@@ -64,6 +65,37 @@ def read_scalars(path: Path) -> dict[str, list[tuple[int, float]]]:
     }
 
 
+def read_blueprint(path: Path) -> dict | None:
+    """What the (first) blueprint store of ``path`` lays out, or None when it has none:
+    ``{"application_id", "timeline" (of the time panel), "containers": [names, sorted],
+    "views": [{"kind" ("2D", "TimeSeries", ...), "name", "origin"}, sorted by origin then name]}``."""
+    reader = RrdReader(Path(path))
+    stores = reader.blueprints()
+    if not stores:
+        return None
+    fields: dict[str, dict[str, object]] = {}  # entity path -> component column -> its last value
+    for chunk in reader.stream(store=stores[0]).to_chunks():
+        rb = chunk.to_record_batch()
+        for name in rb.schema.names:
+            if name.split(":")[0] in ("ViewBlueprint", "ContainerBlueprint", "TimePanelBlueprint"):
+                values = [v for v in rb.column(name).to_pylist() if v]
+                if values:
+                    fields.setdefault(chunk.entity_path, {})[name] = values[-1][0]
+    views = [
+        {
+            "kind": f.get("ViewBlueprint:class_identifier"),
+            "name": f.get("ViewBlueprint:display_name"),
+            "origin": f.get("ViewBlueprint:space_origin"),
+        }
+        for f in fields.values()
+        if "ViewBlueprint:class_identifier" in f
+    ]
+    return {
+        "application_id": stores[0].application_id,
+        "timeline": next((f["TimePanelBlueprint:timeline"] for f in fields.values() if "TimePanelBlueprint:timeline" in f), None),
+        "containers": sorted(f["ContainerBlueprint:display_name"] for f in fields.values() if "ContainerBlueprint:display_name" in f),
+        "views": sorted(views, key=lambda v: (str(v["origin"]), str(v["name"]))),
+    }
 
 
 def summarize_recording(path: Path) -> dict:

@@ -3,7 +3,8 @@ web viewer it serves, and the URLs of viewers to stream to.
 
 Serving the web viewer (``WebViewer``) starts the binary bound to 127.0.0.1 (``--serve-web
 --bind 127.0.0.1``) with a web port and a gRPC port; a recording streams to its gRPC proxy
-(``grpc_url``) and a browser opens ``web_url``. The process is stopped by its PID on ``stop()``,
+(``grpc_url``) and a browser opens ``web_url``; :meth:`WebViewer.url_for` is the same viewer
+page opening another source (an http URL of an .rrd file, :mod:`hamron.recording.review`). The process is stopped by its PID on ``stop()``,
 or when the ``WebViewer`` is garbage-collected or the interpreter exits.
 
 What rerun 0.41 does with an unreachable gRPC URL: ``set_sinks`` blocks ~5 s, ``flush`` raises
@@ -92,8 +93,10 @@ class WebViewer:
             if not port_free(p):
                 raise RuntimeError(f"port {p} on {LOOPBACK} is in use: pick other web_port/grpc_port (0 = any free)")
         self.home = CliHome()
+        self.web_port, self.grpc_port = web_port, grpc_port
+        self.origin = f"http://{LOOPBACK}:{web_port}"  # where the viewer page is served from
         self.grpc_url = f"rerun+http://{LOOPBACK}:{grpc_port}/proxy"
-        self.web_url = f"http://{LOOPBACK}:{web_port}/?url={quote(self.grpc_url, safe='')}"
+        self.web_url = self.url_for(self.grpc_url)
         self._log_path = self.home.dir / "viewer.log"
         cmd = [
             str(rerun_cli()), "--serve-web", "--bind", LOOPBACK, "--web-viewer-port", str(web_port),
@@ -113,6 +116,14 @@ class WebViewer:
                 self.stop()
                 raise RuntimeError(f"the rerun web viewer server did not start ({' '.join(cmd)}):\n{out}")
             time.sleep(0.05)
+
+    def url_for(self, source: str) -> str:
+        """The viewer page opening ``source`` (a gRPC proxy URL, or an http URL of an .rrd file)."""
+        return f"{self.origin}/?url={quote(source, safe='')}"
+
+    @property
+    def running(self) -> bool:
+        return self.process.poll() is None
 
     def stop(self) -> None:
         """Stop the server and remove its home. Idempotent."""

@@ -4,20 +4,26 @@
 metres); :func:`static_archetypes` and :func:`frame_archetypes` turn it into Rerun archetypes,
 keyed by entity name under the episode's path: ``walls`` and ``obstacles`` (static, logged once
 per episode), ``humans``, ``robots``, ``robots/heading``, ``goals`` (crosses), ``lidar`` (hit
-points), ``attention`` (edges robot -> kept entity, coloured and thickened by weight). Colours
-are :mod:`hamron.palette`'s. Nothing here knows about training: the sandbox draws with it too.
+points), ``attention`` (edges robot -> kept entity, coloured and thickened by weight),
+``predictions`` (the trajectory each active robot's detector predicts for every robot and human it
+sees: observed position then ``horizon`` predicted ones, world frame). Colours are
+:mod:`hamron.palette`'s. Nothing here knows about training: training's evaluation episodes
+(:mod:`~hamron.recording.writer`) and the sandbox's recordings (:mod:`~hamron.recording.episodes`)
+draw with these same functions.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from hamron import palette
 from hamron.sim.detection import node_positions
 from hamron.sim.lidar import lidar_points
+from hamron.sim.observation import node_trajectory
 
 OPAQUE, FAINT = 255, 60  # alpha of active and of inactive (removed) robots
 EDGE_ALPHA = (90, 255)  # alpha of an attention edge at weight 0 and 1
@@ -25,6 +31,22 @@ GOAL_HALF = 0.15  # m: half size of a goal cross
 LIDAR_POINT_RADIUS = 0.03  # m
 WALL_RADIUS = 0.03  # m
 EDGE_RADIUS = (0.01, 0.05)  # m: at weight 0 and 1
+PREDICTION_RADIUS = 0.015  # m
+PREDICTION_ALPHA = 170
+
+
+# Line strips of equal length go to Rerun as one Arrow array built from numpy: its own conversion
+# loops in Python over the strips (about 4x slower for the few hundred edges and predictions of a
+# 10-robot, 30-human frame).
+_STRIPS_TYPE = rr.components.LineStrip2DBatch([[[0.0, 0.0], [1.0, 1.0]]]).as_arrow_array().type
+
+
+def _strips(points: np.ndarray) -> pa.ListArray:
+    """``[S, K, 2]`` points -> S line strips of K points each, as ``LineStrips2D`` takes them."""
+    p = np.ascontiguousarray(points, np.float32)
+    n, k = p.shape[:2]
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(p.reshape(-1)), type=_STRIPS_TYPE.value_type)
+    return pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32) * k), inner, type=_STRIPS_TYPE)
 
 
 def _rgba(color: tuple[int, int, int], alpha: int = OPAQUE) -> tuple[int, int, int, int]:
@@ -48,6 +70,11 @@ class WorldFrame:
     edges: np.ndarray  # [K, 2, 2] attention edges: observer robot -> kept entity
     edge_weight: np.ndarray  # [K] attention weight (1 when only a keep mask was given)
     edge_robot: np.ndarray  # [K] int: the observer robot of each edge
+    # Predicted trajectories (empty unless the observation's nodes were given): one polyline per
+    # (observer robot, seen robot or human), observed position first, then the predicted ones.
+    predictions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  # [P, horizon+1, 2]
+    prediction_robot: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # [P] observer robot
+    prediction_kind: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # [P] 1 robot, 2 human
 
     @classmethod
     def from_state(
@@ -58,6 +85,8 @@ class WorldFrame:
         lidar: np.ndarray | None,
         attention: np.ndarray | None = None,
         keep: np.ndarray | None = None,
+        nodes: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
     ) -> WorldFrame:
         """Frame of environment ``env`` of a ``Simulator`` ``state``.
 
@@ -66,8 +95,13 @@ class WorldFrame:
                 not drawn. None: no LiDAR.
             attention: ``[R, N]`` weight of each node of each robot's graph (node order as in
                 ``observation``; node 0 is the ego robot and gets no edge).
-            keep: ``[R, N]`` bool, the nodes each robot keeps; None: nodes with attention > 0.
+            keep: ``[R, N]``, the nodes each robot keeps (bool, or 0/1 floats where NaN means not
+                kept, as a robot without a learned filter has); None: nodes with attention > 0.
                 Dropped nodes get no edge. Edges to inactive robots are left out.
+            nodes, mask: ``[R, N, NODE_DIM]`` and ``[R, N]``, the observation's node features and
+                visibility mask (``obs.nodes[env]``, ``obs.mask[env]``), given together: each
+                active robot's predicted trajectories of the nodes it sees, turned from its robot
+                frame into the world frame. None: no predictions.
         """
         e = int(env)
         if not 0 <= e < state.num_envs:
@@ -92,7 +126,7 @@ class WorldFrame:
             att = None if attention is None else np.asarray(attention, np.float64)
             if att is not None and att.shape != (R, N):
                 raise ValueError(f"attention: expected shape {(R, N)}, got {att.shape}")
-            kept = (att > 0) if keep is None else np.asarray(keep, bool)
+            kept = (att > 0) if keep is None else _as_kept(keep)
             if kept.shape != (R, N):
                 raise ValueError(f"keep: expected shape {(R, N)}, got {kept.shape}")
             kind, index = sim.node_table  # [R, N] each: 0 ego, 1 robot, 2 human; entity index
@@ -105,6 +139,8 @@ class WorldFrame:
             edges = np.stack([pos[i], target[i, n]], axis=1)
             weight = np.ones(len(i)) if att is None else np.nan_to_num(att[i, n], nan=0.0, posinf=1.0, neginf=0.0)
             observer = i.astype(np.int64)
+
+        preds, pred_robot, pred_kind = _predictions(sim, pos, yaw, active, nodes, mask)
 
         return cls(
             walls=np.array(state.walls[e], np.float64),
@@ -120,8 +156,44 @@ class WorldFrame:
             edges=edges,
             edge_weight=weight,
             edge_robot=observer,
+            predictions=preds,
+            prediction_robot=pred_robot,
+            prediction_kind=pred_kind,
         )
 
+
+def _as_kept(keep) -> np.ndarray:
+    """A keep mask as bool: 0/1 floats compared with 0.5, so that NaN (no learned filter) is not kept."""
+    k = np.asarray(keep)
+    return k if k.dtype == bool else np.nan_to_num(k.astype(np.float64), nan=0.0) > 0.5
+
+
+def _predictions(sim, pos, yaw, active, nodes, mask) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World-frame polylines ``[P, T, 2]``, observer ``[P]`` and kind ``[P]`` of the nodes each
+    active robot sees (node 0, the ego, and robots no longer in the world are left out)."""
+    if nodes is None and mask is None:
+        return np.zeros((0, 0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if nodes is None or mask is None:
+        raise ValueError("nodes and mask: give both (the observation's node features and visibility mask) or neither")
+    R, N = sim.R, sim.N
+    nodes = np.asarray(nodes, np.float64)
+    mask = np.asarray(mask, bool)
+    if nodes.ndim != 3 or nodes.shape[:2] != (R, N):
+        raise ValueError(f"nodes: expected shape {(R, N)} + (node features,), got {nodes.shape}")
+    if mask.shape != (R, N):
+        raise ValueError(f"mask: expected shape {(R, N)}, got {mask.shape}")
+    kind, index = sim.node_table
+    exists = np.ones((R, N), bool)
+    exists[kind == 1] = active[index[kind == 1]]
+    sel = mask & exists & active[:, None]
+    sel[:, 0] = False
+    i, n = np.nonzero(sel)
+    local = node_trajectory(nodes)[i, n]  # [P, T, 2] in observer i's frame
+    c, s = np.cos(yaw[i])[:, None], np.sin(yaw[i])[:, None]
+    world = np.empty_like(local)
+    world[..., 0] = pos[i, 0][:, None] + c * local[..., 0] - s * local[..., 1]
+    world[..., 1] = pos[i, 1][:, None] + s * local[..., 0] + c * local[..., 1]
+    return world, i.astype(np.int64), kind[i, n].astype(np.int64)
 
 
 def _edge_style(weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,7 +208,7 @@ def _edge_style(weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def static_archetypes(frame: WorldFrame) -> dict[str, object]:
     """Entity name -> archetype of what stays put for a whole episode (log them ``static``)."""
     return {
-        "walls": rr.LineStrips2D(frame.walls.reshape(-1, 2, 2), radii=WALL_RADIUS, colors=_rgba(palette.WALL), draw_order=10.0),
+        "walls": rr.LineStrips2D(_strips(frame.walls.reshape(-1, 2, 2)), radii=WALL_RADIUS, colors=_rgba(palette.WALL), draw_order=10.0),
         "obstacles": rr.Points2D(
             frame.obstacles[:, :2], radii=frame.obstacles[:, 2], colors=_rgba(palette.OBSTACLE), draw_order=20.0
         ),
@@ -168,8 +240,17 @@ def frame_archetypes(frame: WorldFrame) -> dict[str, object]:
             origins=frame.robot_pos, vectors=heading, colors=_rgba(palette.HEADING), radii=0.02, draw_order=61.0
         ),
         "goals": rr.LineStrips2D(
-            crosses, radii=0.03, colors=np.concatenate([robot_colors, robot_colors]), draw_order=55.0
+            _strips(crosses), radii=0.03, colors=np.concatenate([robot_colors, robot_colors]), draw_order=55.0
         ),
         "lidar": rr.Points2D(frame.lidar_hits, radii=LIDAR_POINT_RADIUS, colors=_rgba(palette.RAY_HIT), draw_order=40.0),
-        "attention": rr.LineStrips2D(frame.edges, radii=edge_radii, colors=edge_colors, draw_order=30.0),
+        "attention": rr.LineStrips2D(_strips(frame.edges), radii=edge_radii, colors=edge_colors, draw_order=30.0),
+        "predictions": rr.LineStrips2D(
+            _strips(frame.predictions), radii=PREDICTION_RADIUS, colors=_prediction_colors(frame.prediction_kind), draw_order=35.0
+        ),
     }
+
+
+def _prediction_colors(kind: np.ndarray) -> np.ndarray:
+    """RGBA ``[P, 4]``: a predicted human in the human colour, a predicted robot in the other-robot one."""
+    human, robot = _rgba(palette.HUMAN, PREDICTION_ALPHA), _rgba(palette.OTHER_ROBOT, PREDICTION_ALPHA)
+    return np.where((np.asarray(kind) == 2)[:, None], human, robot).astype(np.uint8).reshape(-1, 4)

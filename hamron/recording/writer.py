@@ -14,6 +14,17 @@ part that the Python reader rejects is salvaged first with the bundled ``rerun r
 --continue-on-error`` (keeps every complete message). One writer per file (``flock`` on
 ``train.rrd.lock``, removed on close).
 
+Blueprint. ``LazyChunkStream.write_rrd`` writes one recording store and nothing else: a blueprint
+store in a part file does not survive it (nor does ``merge``, which streams recording stores
+only). So a fold writes ``train.rrd`` through a ``RecordingStream`` with a ``FileSink`` instead:
+the merged chunks with ``send_chunks`` (row ids, hence the order of repeated steps, are kept;
+``send_properties=False``: no extra properties chunk), then
+:func:`~hamron.recording.blueprint.training_blueprint` of the entity paths that went through,
+as the file's one blueprint store. The first session's fold goes the same way, so every
+``train.rrd`` carries one, current with its evaluation episodes. The live viewer gets the
+blueprint when the recorder opens, and an updated default (not forced on the user's layout:
+"reset blueprint" in the viewer picks it up) when a new evaluation episode starts.
+
 Cost. Scalars are buffered in Python and written with one ``send_columns`` per name every
 ``scalar_push_s`` seconds (and on flush/close), far cheaper than a chunk per value
 (``docs/training.md``, "Speed", has the figures). World frames go through ``log`` with a
@@ -41,6 +52,7 @@ import numpy as np
 import rerun as rr
 from rerun.chunk import LazyChunkStream, RrdReader
 
+from hamron.recording.blueprint import training_blueprint
 from hamron.recording.layout import APPLICATION_ID, SIM_TIME, STEP, eval_prefix
 from hamron.recording.reader import recording_id_of, rrd_state
 from hamron.recording.viewer import CliHome, WebViewer, check_grpc_url, rerun_cli
@@ -105,6 +117,7 @@ class TrainRecorder:
         self._last_push = time.monotonic()
         self._dirty = False  # anything written to the current part since it was opened
         self._world_prefix: str | None = None
+        self._live_episodes: list[str] = []  # this session's evaluation episodes (the live blueprint)
         self._part_k = 0
         self._part: Path | None = None
 
@@ -168,6 +181,7 @@ class TrainRecorder:
             self._live = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
             rr.set_sinks(*sinks, recording=self._live)
             self._live.send_recording_name(name)
+            self._live.send_blueprint(training_blueprint(), make_active=True, make_default=True)
         if self.web_url and print_url:
             print(f"Rerun web viewer: {self.web_url}", flush=True)
 
@@ -202,6 +216,12 @@ class TrainRecorder:
         self._world_prefix = prefix
         statics = static_archetypes(frame) if new_episode else {}
         temporal = frame_archetypes(frame)
+        if new_episode and self._live is not None:
+            self._live_episodes.append(f"{prefix}/robots")
+            try:
+                self._live.send_blueprint(training_blueprint(self._live_episodes), make_active=False, make_default=True)
+            except Exception as err:
+                log.warning("live viewer blueprint failed: %s", err)
         for rec in self._streams():
             try:
                 for name, arch in statics.items():
@@ -300,19 +320,33 @@ class TrainRecorder:
                         sources.append(fixed)
                 # "empty" / "missing": nothing to keep
             if sources and sources != [self.path]:
-                if len(sources) == 1:  # the first session: nothing to merge with
-                    os.replace(sources[0], self.path)
-                else:
-                    LazyChunkStream.merge(*[RrdReader(s).stream() for s in sources]).write_rrd(
-                        tmp, application_id=APPLICATION_ID, recording_id=self.recording_id
-                    )
-                    os.replace(tmp, self.path)
+                self._write_merged(sources, tmp)
+                os.replace(tmp, self.path)
             for p in parts:
                 p.unlink(missing_ok=True)
         finally:
             tmp.unlink(missing_ok=True)
             for s in salvaged:
                 s.unlink(missing_ok=True)
+
+    def _write_merged(self, sources: list[Path], out: Path) -> None:
+        """Write the recording stores of ``sources``, merged, and the training blueprint of
+        their entity paths to ``out`` (see "Blueprint" in the module docstring)."""
+        paths: set[str] = set()
+
+        def chunks():
+            for chunk in LazyChunkStream.merge(*[RrdReader(s).stream() for s in sources]):
+                paths.add(chunk.entity_path)
+                yield chunk
+
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id, send_properties=False)
+        try:
+            rr.set_sinks(rr.FileSink(str(out)), recording=rec)
+            rec.send_chunks(chunks())
+            rec.send_blueprint(training_blueprint(paths), make_active=True, make_default=True)
+            rec.flush()
+        finally:
+            rec.disconnect()  # finalises the file (footer)
 
     def _flush_live(self, timeout: float = 2.0) -> None:
         if self._live is not None:

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import re
 import sys
 import uuid
 from pathlib import Path
 from typing import get_args
 
-from hamron.policy.checkpoint import TRAINING_FILE
 from hamron.sim.scenario import NAME_PATTERN
 from hamron.train.config import CHANGEABLE_ON_RESUME, ResumeConflict, TrainConfig, resume_config
+from hamron.workspace import TRAINING_FILE
 
 _SUFFIX = {"": 1, "k": 10**3, "K": 10**3, "m": 10**6, "M": 10**6, "g": 10**9, "G": 10**9}
 
@@ -33,6 +34,13 @@ def check_run_dir(path: str) -> Path:
     return p
 
 
+def niceness(text: str) -> int:
+    n = int(text)
+    if not 0 <= n <= 19:
+        raise argparse.ArgumentTypeError(f"nice {text!r}: use 0 (normal priority) to 19 (lowest)")
+    return n
+
+
 def add_train_parser(sub) -> None:
     p = sub.add_parser("train", help="train HAMRON with IPPO (headless, resumable, Rerun recording)")
     p.add_argument("--run", type=check_run_dir, required=True, help="run folder, e.g. runs/NAME")
@@ -45,6 +53,10 @@ def add_train_parser(sub) -> None:
     p.add_argument("--rerun-connect", default=None, help="also stream to a running Rerun viewer at this gRPC URL")
     p.add_argument("--rerun-serve", action="store_true", help="serve a Rerun web viewer on 127.0.0.1 and stream to it")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--nice", type=niceness, default=0,
+        help="lower the run's CPU priority by N (0-19), so that it takes only the CPU time that other programs (the sandbox) leave",
+    )  # fmt: skip
     for name, field in TrainConfig.model_fields.items():
         if name == "total_steps":
             continue
@@ -78,6 +90,8 @@ def cmd_train(args) -> int:
 
     run: Path = args.run
     ckpt = run / TRAINING_FILE
+    if args.nice:
+        os.nice(args.nice)  # before any thread starts, so that all of them inherit it
     # The options the user gave (every TrainConfig option defaults to None).
     given = {k: getattr(args, k) for k in TrainConfig.model_fields if getattr(args, k, None) is not None}
     if args.steps is not None:

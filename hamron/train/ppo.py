@@ -419,8 +419,6 @@ class Trainer:
                 # After a failure (a full disk fails the recording too) the first error is the one to report.
                 with contextlib.suppress(Exception) if failed else contextlib.nullcontext():
                     self.recorder.flush()
-        if self.update >= self.num_updates:
-            self.export_policy(self.run_dir / POLICY_FILE)
         self._write_progress(progress_file, "finished" if self.update >= self.num_updates else "stopped")
         return last
 
@@ -438,7 +436,9 @@ class Trainer:
         for k in range(self.scenario.sim.max_steps):
             state_before = env.state
             action = policy.act(obs.flat())
-            frame = WorldFrame.from_state(env.sim, state_before, 0, obs.lidar[0], policy.last_attention, policy.last_keep)
+            frame = WorldFrame.from_state(
+                env.sim, state_before, 0, obs.lidar[0], policy.last_attention, policy.last_keep, nodes=obs.nodes[0], mask=obs.mask[0]
+            )  # the drawing the sandbox's recordings use too (hamron.recording.world)
             self.recorder.log_world(k * self.scenario.sim.dt, frame, self.global_step)
             obs, _, _, _, info = env.step(action.reshape(1, self.R, 2))
             if info["env_done"][0]:
@@ -470,10 +470,13 @@ class Trainer:
         return p
 
     def save(self) -> Path:
-        """Write the training checkpoint; CheckpointWriteError leaves the previous one in place."""
+        """Write the training checkpoint, then the policy export beside it (``policy.pt``: what
+        the sandbox's ``run:NAME`` reloads while the run goes on); CheckpointWriteError leaves
+        the previous files in place."""
         path = self.run_dir / TRAINING_FILE
         save_checkpoint(path, self.payload(full=True))
         self.saved_step = self.global_step
+        self.export_policy(self.run_dir / POLICY_FILE)
         return path
 
     def export_policy(self, path: Path) -> Path:

@@ -10,13 +10,16 @@ still be finite. ``bench/fuzz_api.py`` runs the same checks, longer, against a r
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
 from dataclasses import dataclass, field
 
 import httpx
 import numpy as np
 import pytest
 import schemathesis
+from hamron_app.runs import RUN_FILE, process_start_ticks
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as hst
 from schemathesis import GenerationMode
@@ -113,9 +116,30 @@ def fuzz_client(workspace, scenario_dir, monkeypatch):
     from hamron import shipped
 
     monkeypatch.setattr(shipped, "checkpoint_names", lambda: ())  # ORCA drives: fast steps
-    app = create_app("paper_default", viser_port=free_port(), workspace=workspace, tick=False)
-    with TestClient(app, raise_server_exceptions=False) as client:
-        yield client
+    holder = hold_the_run_slot(workspace)
+    try:
+        app = create_app("paper_default", viser_port=free_port(), workspace=workspace, tick=False)
+        with TestClient(app, raise_server_exceptions=False) as client:
+            yield client
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+SLOT_HOLDER = "slot_holder"
+
+
+def hold_the_run_slot(workspace) -> subprocess.Popen:
+    """A run that is always training: a process of its own (``sleep``), recorded in a pid file as
+    the sandbox records the runs it starts. With the app's one run slot taken, a valid request
+    to start or resume a run is refused (409) before anything starts, so that fuzzing never
+    launches a trainer with generated settings (tests/app/test_runs.py starts real ones)."""
+    proc = subprocess.Popen(["sleep", "600"], start_new_session=True, stdin=subprocess.DEVNULL)
+    run = workspace / "runs" / SLOT_HOLDER
+    run.mkdir(parents=True)
+    record = {"pid": proc.pid, "pgid": proc.pid, "start_ticks": process_start_ticks(proc.pid), "command": ["sleep", "600"]}
+    (run / RUN_FILE).write_text(json.dumps(record))
+    return proc
 
 
 def test_every_operation_survives_schema_fuzzing(fuzz_client, workspace):
@@ -132,6 +156,9 @@ def test_every_operation_survives_schema_fuzzing(fuzz_client, workspace):
     # Shipped scenarios are all still listed (none deleted or overwritten by the writes).
     assert shipped_before <= {e["name"] for e in fuzz_client.get("/api/scenarios").json() if e["shipped"]}
     assert all(p.resolve().is_relative_to(workspace.resolve()) for p in workspace.rglob("*"))
+    # No run was started, and the slot holder was not stopped (a stop would free the slot).
+    assert [(r["name"], r["status"]) for r in fuzz_client.get("/api/runs").json()] == [(SLOT_HOLDER, "running")]
+    assert sorted(p.name for p in workspace.glob("runs/*")) == [SLOT_HOLDER]
 
 
 def test_successful_writes_match_their_documented_schemas(fuzz_client, scenario_dir):

@@ -59,3 +59,19 @@ def test_a_run_that_fails_says_failed(tmp_path, monkeypatch):
         t.train(progress=False)
     p = read_progress(tmp_path / "run")
     assert p.status == "failed" and p.step == t.batch_steps and p.last_checkpoint_step is None
+
+
+def test_history_keeps_the_whole_run_in_a_bounded_curve(tmp_path):
+    writer = progress_mod.ProgressWriter(tmp_path)
+    n = 3 * progress_mod.HISTORY_POINTS
+    for k in range(1, n + 1):
+        writer.add_update({"charts/success_rate": k / n, "charts/collision_rate": 0.5}, steps=10, seconds=0.1)
+        p = writer.write("running", step=10 * k, total_steps=10 * n, update=k, num_updates=n, last_checkpoint_step=None)
+    steps = [h[0] for h in p.history]
+    assert len(steps) <= progress_mod.HISTORY_POINTS and steps == sorted(steps)
+    assert steps[0] <= 10 * n // 10 and steps[-1] >= 10 * n - 10 * p.history_stride  # spans the run
+    # A session resumed from an older checkpoint keeps the curve up to its own step, then goes on.
+    resumed = progress_mod.ProgressWriter(tmp_path)
+    resumed.add_update({"charts/success_rate": 0.0, "charts/collision_rate": 0.0}, steps=10, seconds=0.1)
+    q = resumed.write("running", step=10 * (n // 2), total_steps=10 * n, update=n // 2, num_updates=n, last_checkpoint_step=None)
+    assert max(h[0] for h in q.history) <= 10 * (n // 2) and len(q.history) >= len(p.history) // 3

@@ -271,6 +271,7 @@ def test_connect_streams_to_running_receiver(tmp_path):
             time.sleep(0.1)
         assert got is not None and got["charts/x"] == [(s, float(s)) for s in range(5)]
         assert recording_id_of(live) == "live-rid"
+        assert RrdReader(live).blueprints()  # the live viewer gets the layout too
         assert read_scalars(path)["charts/x"] == got["charts/x"]  # the file has it too
     finally:
         stop_process(proc)
