@@ -14,6 +14,8 @@ import argparse
 import os
 import sys
 
+from hamron.train.cli import parse_steps
+
 from .runs import DEFAULT_NICE
 
 
@@ -40,6 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--steps", type=int, default=14, help="steps to play before the shot")
     sh.add_argument("--seed", type=int, default=0)
     sh.add_argument("--all-robots", action="store_true", help="overlays for every robot, not only the selected one")
+    sh.add_argument(
+        "--train", type=parse_steps, default=None, metavar="STEPS",
+        help="instead: start a run of STEPS from the Train tab, shoot the tab (--out), then the run's recording in Rerun (--review-out)",
+    )  # fmt: skip
+    sh.add_argument("--review-out", default="docs/rerun_review.png", help="with --train: the Rerun picture")
     rv = sub.add_parser("review", help="open a Rerun recording (.rrd) in the local Rerun web viewer (127.0.0.1) until Ctrl-C")
     rv.add_argument("path", help="the recording, e.g. runs/NAME/train.rrd or recordings/NAME.rrd")
     rv.add_argument("--web-port", type=int, default=0, help="port of the web viewer page (default: a free one)")
@@ -61,9 +68,13 @@ def exposure_warning(host: str, port: int, viser_port: int) -> str:
 def cmd_screenshot(args) -> int:
     import torch
 
-    from .shots import screenshot
+    from .shots import screenshot, training_screenshots
 
     torch.set_num_threads(1)
+    if args.train is not None:
+        outs = training_screenshots(args.out, args.review_out, args.scenario, args.train, args.workspace)
+        print("wrote " + ", ".join(map(str, outs)))
+        return 0
     out = screenshot(args.out, args.scenario, args.policy, args.workspace, steps=args.steps, seed=args.seed, all_robots=args.all_robots)
     print(f"wrote {out}")
     return 0

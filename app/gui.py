@@ -302,7 +302,7 @@ class SandboxGui:
             self.plot = gui.add_uplot(
                 (np.arange(2, dtype=np.float64), z, z, z, z),
                 ({"label": "t"}, *({"label": k.split("/")[1], "stroke": c, "width": 1.5} for k, c in zip(REWARD_TERMS, palette.REWARD_TERMS, strict=True))),
-                title="Reward terms (selected robot)", aspect=1.6,
+                title="Reward terms (selected robot)", aspect=1.6, scales={"x": {"time": False}},
             )  # fmt: skip
         with tabs.add_tab("Overlays", viser.Icon.LAYERS_INTERSECT):
             self.overlay_boxes = {key: gui.add_checkbox(label, initial_value=getattr(scene.overlays, key)) for key, label in OVERLAY_LABELS.items()}

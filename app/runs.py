@@ -34,17 +34,17 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from hamron.files import atomic_write_text
-from hamron.sim.scenario import Scenario, ScenarioError, check_name
+from hamron.sim.scenario import NAME_PATTERN, Scenario, ScenarioError, check_name
 from hamron.train.cli import option_text
 from hamron.train.config import CHANGEABLE_ON_RESUME, TrainConfig, resume_config
-from hamron.train.progress import Progress, read_progress
+from hamron.train.progress import PROGRESS_FILE, Progress, read_progress
 from hamron.workspace import POLICY_FILE, TRAINING_FILE
 
 RUN_FILE = "run.json"  # the pid file the sandbox writes beside the run
 LOG_FILE = "train.log"
 LIVE_SCENARIO = "scenario.json"  # runs/NAME/scenario.json: the scene being edited when the run started
 LOG_TAIL_LINES = 20
-DEFAULT_NICE = 10  # bench/train_beside_sandbox.py: what the sandbox keeps and the trainer loses at each level
+DEFAULT_NICE = 10  # docs/performance.md, "Training beside the sandbox": the scene keeps 20 ticks/s, training 95% of its SPS
 
 
 class RunError(Exception):
@@ -129,6 +129,11 @@ def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> list[str]:
     except OSError:
         return []
     return [ln.rstrip("\r") for ln in text.splitlines()[-lines:]]
+
+
+def is_run_folder(d: Path) -> bool:
+    """A folder with a pid file, a progress file, a training config or a training checkpoint."""
+    return d.is_dir() and any((d / m).exists() for m in (RUN_FILE, PROGRESS_FILE, TRAINING_FILE, "train_config.json"))
 
 
 def _read_json(path: Path) -> dict | None:
@@ -216,11 +221,10 @@ class RunManager:
         return self.runs_dir / check_name(name)
 
     def names(self) -> list[str]:
-        """Every run folder: one with a pid file, a progress file or a training checkpoint."""
+        """Every run folder (see :func:`is_run_folder`) with a valid name."""
         if not self.runs_dir.is_dir():
             return []
-        marks = (RUN_FILE, "progress.json", TRAINING_FILE, "train_config.json")
-        return sorted(p.name for p in self.runs_dir.iterdir() if p.is_dir() and any((p / m).exists() for m in marks))
+        return sorted(p.name for p in self.runs_dir.iterdir() if NAME_PATTERN.match(p.name) and is_run_folder(p))
 
     def exists(self, name: str) -> bool:
         d = self.run_dir(name)
@@ -228,7 +232,7 @@ class RunManager:
 
     def status(self, name: str) -> RunStatus:
         d = self.run_dir(name)
-        if name not in self.names():
+        if not is_run_folder(d):
             raise UnknownRun(f"unknown run {name!r}")
         record = _read_json(d / RUN_FILE) or {}
         try:

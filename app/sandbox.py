@@ -100,6 +100,10 @@ class RunWatch:
     failed: Stamp | None = None  # the newest version that failed to load (reported once)
     error: str | None = None  # why it failed
 
+    def is_new(self, stamp: Stamp) -> bool:
+        """Whether the file's version ``stamp`` is one not loaded, waiting or failed already."""
+        return stamp not in (self.loaded.stamp, self.failed) and (self.pending is None or stamp != self.pending[1].stamp)
+
 
 def load_run_policy(path: Path, sim: SimConfig, name: str) -> tuple[HamronPolicy, RunVersion]:
     """A ready-to-act policy from a run's ``policy.pt`` and the version it came from, from one
@@ -330,9 +334,27 @@ class Sandbox:
         a version not seen before: its weights replace those in use at once in "now" mode, else
         at the start of the next episode. A version that cannot be loaded keeps the old weights
         and is reported once (a notification). Returns True when the weights in use changed; the
-        frame is republished whenever something changed."""
+        frame is republished whenever something changed.
+
+        The file is read and the network built outside the lock (tens of milliseconds, far more
+        on a machine busy training), so the playback loop does not wait for it; the new version
+        is swapped in under the lock, unless the world changed meanwhile (another policy, other
+        simulator settings: the next check starts again)."""
         with self.lock:
-            seen = [self._check_run_locked(spec, at_once=self.reload_mode == "now") for spec in self._runs_in_use()]
+            todo = [(spec, w.path, stamp, self.sim.cfg) for spec, w, stamp in self._changed_runs_locked()]
+        loaded = []
+        for spec, path, stamp, cfg in todo:
+            try:
+                loaded.append((spec, path, stamp, cfg, *load_run_policy(path, cfg, spec), None))
+            except (CheckpointError, ValueError, OSError) as e:
+                loaded.append((spec, path, stamp, cfg, None, None, e))
+        with self.lock:
+            seen = []
+            for spec, path, stamp, cfg, policy, version, error in loaded:
+                w = self.runs.get(spec)
+                if w is None or w.path != path or cfg != self.sim.cfg or spec not in self._runs_in_use():
+                    continue  # the world moved on while the file was read
+                seen.append(self._take_run_version_locked(spec, w, stamp, policy, version, error, at_once=self.reload_mode == "now"))
             swapped = "swapped" in seen
             if swapped:
                 self._act_again_locked()
@@ -343,19 +365,36 @@ class Sandbox:
     def _runs_in_use(self) -> list[str]:
         return [spec for spec in dict.fromkeys(self.policy_specs) if spec in self.runs]
 
+    def _changed_runs_locked(self) -> list[tuple[str, RunWatch, Stamp]]:
+        """The run policies in use whose file is a version not seen yet: (spec, watch, stamp)."""
+        out = []
+        for spec in self._runs_in_use():
+            w = self.runs[spec]
+            stamp = file_stamp(w.path)
+            if w.is_new(stamp):
+                out.append((spec, w, stamp))
+        return out
+
     def _check_run_locked(self, spec: str, at_once: bool) -> str | None:
-        """Load the run policy's file if it changed: 'swapped' (weights replaced), 'pending'
-        (loaded, for the next episode), 'failed' (reported), or None (nothing new)."""
+        """:meth:`check_runs` for one run policy, reading under the lock (a user just chose it:
+        worth the wait); None when its file holds nothing new."""
         w = self.runs[spec]
         stamp = file_stamp(w.path)
-        if stamp in (w.loaded.stamp, w.failed) or (w.pending is not None and stamp == w.pending[1].stamp):
+        if not w.is_new(stamp):
             return None
         try:
             policy, version = load_run_policy(w.path, self.sim.cfg, spec)
         except (CheckpointError, ValueError, OSError) as e:
-            self.runs[spec] = replace(w, failed=stamp, error=str(e))
+            return self._take_run_version_locked(spec, w, stamp, None, None, e, at_once)
+        return self._take_run_version_locked(spec, w, stamp, policy, version, None, at_once)
+
+    def _take_run_version_locked(self, spec, w: RunWatch, stamp, policy, version, error, at_once: bool) -> str:
+        """Install what reading a run's new file gave: 'swapped' (weights replaced), 'pending'
+        (for the next episode) or 'failed' (reported once, the old weights kept)."""
+        if error is not None:
+            self.runs[spec] = replace(w, failed=stamp, error=str(error))
             step = "" if w.loaded.step is None else f" of step {w.loaded.step}"
-            self.notify("warning", f"{spec}: its new policy file could not be loaded; the robots keep the weights{step} ({e})")
+            self.notify("warning", f"{spec}: its new policy file could not be loaded; the robots keep the weights{step} ({error})")
             return "failed"
         if at_once:
             self.policies[spec] = policy

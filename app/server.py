@@ -473,7 +473,7 @@ def create_app(
 
     @app.post(
         "/api/recordings/{name:path}/open", summary="Serve a recording in the local Rerun web viewer; returns the page to open",
-        responses=errors(404, 409),
+        responses=errors(404, 409, 422),
     )  # fmt: skip
     def open_recording(name: str) -> RecordingOpened:
         entry = next((e for e in cat.recordings() if e["name"] == name), None)  # by name only: never a path from the request

@@ -66,3 +66,71 @@ def screenshot(
         finally:
             ctx.close()
     return out
+
+
+def training_screenshots(
+    train_out: Path,
+    review_out: Path,
+    scenario: str = "paper_default",
+    steps: int = 200_000,
+    workspace: Path | None = None,
+    width: int = 1400,
+    height: int = 860,
+) -> tuple[Path, Path]:
+    """The README's pictures of training from the sandbox: start a run of ``steps`` from the
+    Train tab on ``scenario``, shoot the tab once its curve has a few points (``train_out``),
+    then open the run's recording in the Rerun web viewer (``review_out``). The run trains in a
+    workspace of its own (a temporary one unless ``workspace``) and is stopped at the end."""
+    if not CHROMIUM.exists():
+        raise FileNotFoundError(f"{CHROMIUM} is missing: apt-get install -y chromium")
+    from fastapi.testclient import TestClient
+    from playwright.sync_api import sync_playwright
+
+    from .server import create_app
+
+    with tempfile.TemporaryDirectory() as tmp, tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
+        app = create_app(scenario, viser_port=free_port(), workspace=workspace or tmp)
+        with TestClient(app) as api:
+            panel, runs = app.state.gui.train, app.state.runs
+            panel.steps.value = str(steps)
+            st = panel.start()
+            if st is None:
+                raise RuntimeError("the Train tab refused the run (see the message above)")
+            ctx = pw.chromium.launch_persistent_context(
+                profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
+                viewport={"width": width, "height": height},
+            )  # fmt: skip
+            try:
+                page = ctx.new_page()
+                page.goto(api.get("/api/info").json()["viser_url"])
+                page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=90_000)
+                page.get_by_role("tab", name="Train").click()
+                deadline = time.monotonic() + 30 * 60
+                while time.monotonic() < deadline:  # until the run is done, or its curve has a third of its points
+                    s = runs.status(st.name)
+                    p = s.progress
+                    if s.status != "running" or (p is not None and p.step >= steps / 3 and len(p.history) >= 8):
+                        break
+                    time.sleep(2.0)
+                time.sleep(2.0)  # the tab refreshes about once a second
+                for button in page.locator(".mantine-Notification-closeButton").all():
+                    button.click()
+                time.sleep(1.0)
+                for out in (train_out, review_out):
+                    Path(out).parent.mkdir(parents=True, exist_ok=True)
+                page.screenshot(path=str(train_out))
+                if runs.status(st.name).status == "running":
+                    runs.stop(st.name)  # it saves; the recording is folded into train.rrd
+                runs.wait(st.name, timeout=120)
+                url = api.post(f"/api/recordings/runs/{st.name}/train.rrd/open").json()["url"]
+                review = ctx.new_page()
+                review.goto(url)
+                review.wait_for_selector("canvas", timeout=90_000)
+                time.sleep(20.0)  # SwiftShader draws the viewer's first frames slowly
+                review.screenshot(path=str(review_out))
+            finally:
+                ctx.close()
+                if runs.status(st.name).status == "running":
+                    runs.stop(st.name)
+                    runs.wait(st.name, timeout=120)
+    return Path(train_out), Path(review_out)

@@ -31,6 +31,13 @@ def default_run_name(scenario: str) -> str:
     return f"{scenario}_{time.strftime('%m%d_%H%M%S')}"[-64:]
 
 
+def duration(seconds: float) -> str:
+    """'42 s', '3.5 min', '1.2 h'."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.1f} min" if seconds < 7200 else f"{seconds / 3600:.1f} h"
+
+
 def run_text(st: RunStatus, viewer: str | None) -> str:
     """The status lines of one run (markdown)."""
     p = st.progress
@@ -40,7 +47,7 @@ def run_text(st: RunStatus, viewer: str | None) -> str:
         lines.append(f"step {p.step:,} / {p.total_steps:,} ({pct:.0f}%) · update {p.update} / {p.num_updates}")
         fmt = lambda v, f: "n/a" if v is None else f.format(v)  # noqa: E731
         lines.append(f"success {fmt(p.success_rate, '{:.2f}')} · collision {fmt(p.collision_rate, '{:.2f}')} (last updates)")
-        eta = f" · ETA {p.eta_s / 60:.1f} min" if st.status == "running" and p.eta_s is not None else ""
+        eta = f" · ETA {duration(p.eta_s)}" if st.status == "running" and p.eta_s is not None else ""
         lines.append(f"{fmt(p.sps, '{:.0f}')} steps/s{eta} · last checkpoint at step {fmt(p.last_checkpoint_step, '{:,}')}")
     elif st.status == "running":
         lines.append("starting (importing and compiling: the first update takes a few seconds)")
@@ -62,8 +69,8 @@ class TrainPanel:
         gui.add_markdown("Train HAMRON (IPPO) on the scene you built, in a process of its own; watch it learn here and in Rerun.")
         self.name = gui.add_text("Run name", initial_value=default_run_name(sandbox.scenario.name))
         self.scenario = gui.add_dropdown("Scenario", options=[LIVE_LABEL, *cat.scenario_names()], initial_value=LIVE_LABEL)
-        self.robots = gui.add_number("Robots (0: the scene's)", initial_value=0, min=0, max=64, step=1)
-        self.steps = gui.add_text("Steps (robot-steps: 200k, 2M)", initial_value="200k")
+        self.robots = gui.add_number("Robots", initial_value=0, min=0, max=64, step=1, hint="robots per environment; 0: the scene's")
+        self.steps = gui.add_text("Steps", initial_value="200k", hint="the budget in robot-steps: 200k, 2M")
         self.seed = gui.add_number("Seed", initial_value=0, min=0, step=1)
         gui.add_button("Train", icon=viser.Icon.BARBELL, color="green").on_click(lambda e: self.start(e.client))
         self.run = gui.add_dropdown("Run", options=[NO_RUN], initial_value=NO_RUN)
@@ -72,7 +79,7 @@ class TrainPanel:
         self.plot = gui.add_uplot(
             (np.arange(2, dtype=np.float64), z, z),
             ({"label": "step"}, *({"label": k, "stroke": c, "width": 1.5} for k, c in zip(("success", "collision"), palette.TRAINING_RATES, strict=True))),
-            title="Training success / collision", aspect=1.8,
+            title="Training success / collision", aspect=1.8, scales={"x": {"time": False}, "y": {"range": [0.0, 1.0]}},
         )  # fmt: skip
         gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP).on_click(lambda e: self._act("stop", e.client))
         gui.add_button("Resume", icon=viser.Icon.PLAYER_PLAY).on_click(lambda e: self._act("resume", e.client))

@@ -26,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 import rerun.blueprint as rrb
+from rerun.encodings import TimeRange, TimeRangeBoundary
 
 from hamron.recording.layout import EPISODES_ROOT, EVAL_ROOT, REWARD, SIM_TIME, STEP, episode_roots
 from hamron.sim.simulator import REWARD_TERMS
@@ -52,8 +53,12 @@ def _slash(path: str) -> str:
     return "/" + path.strip("/")
 
 
+# A plot shows its whole timeline (the run so far), not a window around the time cursor.
+WHOLE_RUN = rrb.archetypes.TimeAxis(view_range=TimeRange(start=TimeRangeBoundary.infinite(), end=TimeRangeBoundary.infinite()))
+
+
 def _plot(name: str, paths: Iterable[str]) -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(origin="/", contents=[_slash(p) for p in paths], name=name)
+    return rrb.TimeSeriesView(origin="/", contents=[_slash(p) for p in paths], name=name, axis_x=WHOLE_RUN)
 
 
 def _loss_names(paths: Iterable[str]) -> list[str]:

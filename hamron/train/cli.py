@@ -41,6 +41,17 @@ def niceness(text: str) -> int:
     return n
 
 
+def lower_priority(n: int) -> None:
+    """Nice this process by ``n``: on Linux a thread's own, so every thread running now (numpy's
+    BLAS workers start at import) gets it, and the threads started later inherit it."""
+    os.nice(n)
+    target = os.getpriority(os.PRIO_PROCESS, 0)
+    tasks = Path("/proc/self/task")
+    for tid in os.listdir(tasks) if tasks.is_dir() else []:
+        with contextlib.suppress(OSError):  # a thread that just ended
+            os.setpriority(os.PRIO_PROCESS, int(tid), target)
+
+
 def add_train_parser(sub) -> None:
     p = sub.add_parser("train", help="train HAMRON with IPPO (headless, resumable, Rerun recording)")
     p.add_argument("--run", type=check_run_dir, required=True, help="run folder, e.g. runs/NAME")
@@ -91,7 +102,7 @@ def cmd_train(args) -> int:
     run: Path = args.run
     ckpt = run / TRAINING_FILE
     if args.nice:
-        os.nice(args.nice)  # before any thread starts, so that all of them inherit it
+        lower_priority(args.nice)
     # The options the user gave (every TrainConfig option defaults to None).
     given = {k: getattr(args, k) for k in TrainConfig.model_fields if getattr(args, k, None) is not None}
     if args.steps is not None:

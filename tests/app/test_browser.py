@@ -146,3 +146,128 @@ def test_browser_places_an_obstacle_and_plays(live_server):
             page.screenshot(path=str(ARTIFACTS / "sandbox_browser_playing.png"))
         finally:
             ctx.close()
+
+
+@pytest.fixture
+def training_server(workspace):
+    """The real app under uvicorn on open_crossing (small: fast updates), runs at nice 10 and
+    streaming to the live Rerun viewer; every run still alive at the end is killed."""
+    import contextlib
+    import os
+    import signal
+
+    import uvicorn
+    from hamron_app.server import create_app
+
+    app = create_app("open_crossing", policy="orca", viser_port=free_port(), workspace=workspace)
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        assert thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
+        time.sleep(0.05)
+    try:
+        yield app, f"http://127.0.0.1:{port}"
+    finally:
+        for st in app.state.runs.statuses():
+            if st.alive and st.pid:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(st.pid, signal.SIGKILL)
+        server.should_exit = True
+        thread.join(timeout=20)
+
+
+def not_flat(page, shot: Path, timeout: float = 60.0) -> float:
+    """Screenshot ``page`` until it is not one flat colour; the share of its commonest colour."""
+    from PIL import Image
+
+    deadline = time.monotonic() + timeout
+    while True:
+        page.screenshot(path=str(shot))
+        img = np.asarray(Image.open(shot).convert("RGB"))
+        _, counts = np.unique(img.reshape(-1, 3), axis=0, return_counts=True)
+        share = counts.max() / counts.sum()
+        if share < 0.97 or time.monotonic() > deadline:
+            return share
+        time.sleep(1.0)
+
+
+def test_browser_trains_from_the_train_tab_and_opens_rerun(training_server):
+    """Start a run from the Train tab, see its step count advance in the GUI, open its live Rerun
+    viewer (a drawn canvas), then open its recording from the landing page."""
+    assert CHROMIUM.exists(), "Debian chromium is missing: apt-get install -y chromium (CI's .ci/run installs it)"
+    import re
+
+    from playwright.sync_api import sync_playwright
+
+    app, base = training_server
+    api = httpx.Client(base_url=base, timeout=30)
+    viser_url = api.get("/api/info").json()["viser_url"]
+    panel = app.state.gui.train
+    ARTIFACTS.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(
+            profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
+            viewport={"width": 1280, "height": 860},
+        )  # fmt: skip
+        try:
+            page = ctx.new_page()
+            page.set_default_timeout(30_000)
+            page.goto(viser_url)
+            page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=CONNECT_TIMEOUT_MS)
+            page.get_by_role("tab", name="Train").click()
+            # Two updates of the default settings (64 environments x 32 steps x 3 robots each).
+            row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text="Steps"))
+            steps = row.locator("input")
+            steps.fill("12k")
+            steps.press("Enter")
+            wait_for(lambda: panel.steps.value == "12k", 10, "the steps typed in the browser")
+            page.get_by_role("button", name="Train").click()
+            run = wait_for(lambda: next(iter(api.get("/api/runs").json()), None), 30, "the run the Train button started")
+            name = run["name"]
+            assert run["status"] == "running" and run["launched_by_sandbox"]
+            # The step count advances in the GUI (the tab re-reads progress.json about once a second).
+            progress = re.compile(r"step ([\d,]+) / 12,288")
+            shown = page.get_by_text(progress)
+            shown.wait_for(timeout=240_000)
+            first = int(progress.search(shown.inner_text()).group(1).replace(",", ""))
+            assert first > 0
+            page.screenshot(path=str(ARTIFACTS / "sandbox_train_tab.png"))
+            done = wait_for(lambda: state_if_run(api, name, lambda r: r["status"] != "running"), 300, "the run to finish")
+            assert done["status"] == "finished" and done["step"] == 12_288, done
+            page.get_by_text("step 12,288 / 12,288").wait_for(timeout=30_000)
+
+            # Its live Rerun viewer: the link in the tab opens a page that draws.
+            link = page.get_by_role("link", name="Live Rerun viewer")
+            viewer_url = link.get_attribute("href")
+            assert viewer_url == done["viewer_url"] and viewer_url.startswith("http://127.0.0.1:")
+            viewer = ctx.new_page()
+            viewer.goto(viewer_url)
+            viewer.wait_for_selector("canvas", timeout=60_000)
+            share = not_flat(viewer, ARTIFACTS / "rerun_live.png")
+            assert share < 0.97, f"the live viewer page is one flat colour ({share:.3f})"
+
+            # The landing page lists the run and its recording; "Open" serves it in the viewer.
+            landing = ctx.new_page()
+            landing.goto(base + "/")
+            landing.get_by_role("cell", name=name, exact=True).wait_for()
+            rrd = f"runs/{name}/train.rrd"
+            row = landing.get_by_role("row").filter(has_text=rrd)
+            row.get_by_role("button", name="Open").click()
+            landing.locator("#viewer-link").wait_for(timeout=60_000)
+            review_url = landing.locator("#viewer-link").get_attribute("href")
+            assert review_url.startswith("http://127.0.0.1:") and "train.rrd" in review_url
+            review = ctx.new_page()
+            review.goto(review_url)
+            review.wait_for_selector("canvas", timeout=60_000)
+            share = not_flat(review, ARTIFACTS / "rerun_review_train.png")
+            assert share < 0.97, f"the recording's viewer page is one flat colour ({share:.3f})"
+        finally:
+            ctx.close()
+
+
+def state_if_run(api: httpx.Client, name: str, cond):
+    r = api.get(f"/api/runs/{name}").json()
+    return r if cond(r) else None

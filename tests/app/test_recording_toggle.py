@@ -51,3 +51,26 @@ def test_the_record_toggle_and_a_sandbox_stop_finish_the_file(make_client, works
     assert c.post("/api/recording/start", json={"name": "at_exit"}).status_code == 201
     c.__exit__(None, None, None)
     assert (workspace / "recordings" / "at_exit.rrd").is_file()
+
+
+def test_a_listed_recording_opens_in_the_local_viewer_and_only_a_listed_one(make_client, workspace):
+    from urllib.parse import parse_qs, urlparse
+
+    import httpx
+
+    c = make_client()
+    c.post("/api/recording/start", json={"name": "to_open"})
+    c.post("/api/sim/step", json={"steps": 2})
+    c.post("/api/recording/stop")
+    r = c.post("/api/recordings/recordings/to_open.rrd/open")
+    assert r.status_code == 200, r.text
+    url = r.json()["url"]
+    assert url.startswith("http://127.0.0.1:") and "to_open.rrd" in url
+    page = httpx.get(url, timeout=30)
+    assert page.status_code == 200  # the viewer's page; it fetches the file from the URL in ?url=
+    file_url = parse_qs(urlparse(url).query)["url"][0]
+    served = httpx.get(file_url, timeout=30)
+    assert served.status_code == 200 and served.content == (workspace / "recordings" / "to_open.rrd").read_bytes()
+    # Only names the listing gives are opened (a client normalises a literal '..'; an encoded one reaches the server).
+    for name in ("recordings/missing.rrd", "..%2F..%2Fetc%2Fpasswd", "recordings/%2E%2E/recordings/to_open.rrd", "to_open.rrd"):
+        assert c.post(f"/api/recordings/{name}/open").status_code == 404, name

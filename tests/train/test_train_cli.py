@@ -88,3 +88,17 @@ def test_resume_refuses_a_changed_training_setting(tmp_path, monkeypatch, capsys
     assert "--no-stagger-episodes differs from the run's saved value (--stagger-episodes)" in capsys.readouterr().err
     # Refused before anything was touched.
     assert (run / TRAINING_FILE).read_bytes() == before and (run / "train.rrd").read_bytes() == rrd
+
+
+def test_nice_lowers_the_priority_of_every_thread():
+    # os.nice alone changes the calling thread only (Linux): the threads already running keep theirs.
+    code = (
+        "import os, threading, time, numpy\n"
+        "threading.Thread(target=time.sleep, args=(2,), daemon=True).start()\n"
+        "from hamron.train.cli import lower_priority\n"
+        "lower_priority(5)\n"
+        "print(sorted({os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir('/proc/self/task')}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    assert out.returncode == 0 and out.stdout.strip() == f"[{min(base + 5, 19)}]", out.stderr
