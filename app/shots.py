@@ -16,6 +16,25 @@ CHROMIUM_ARGS = [
 ]  # fmt: skip
 
 
+CONNECTED = "svg.tabler-icon-cloud-check"  # viser mounts its green cloud-check icon only once connected
+CONNECT_TIMEOUT_MS = 90_000
+
+
+def launch_chromium(pw, profile: str, width: int, height: int):
+    """Debian's chromium, headless, under Playwright ``pw`` with the profile folder ``profile``."""
+    return pw.chromium.launch_persistent_context(
+        profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS, viewport={"width": width, "height": height}
+    )
+
+
+def open_scene(ctx, viser_url: str, timeout_ms: int = CONNECT_TIMEOUT_MS):
+    """A new page of ``ctx`` showing the viser scene at ``viser_url``, once it is connected."""
+    page = ctx.new_page()
+    page.goto(viser_url)
+    page.wait_for_selector(CONNECTED, timeout=timeout_ms)
+    return page
+
+
 def screenshot(
     out: Path,
     scenario: str = "paper_default",
@@ -40,14 +59,9 @@ def screenshot(
 
     app = create_app(scenario, policy=policy, seed=seed, viser_port=free_port(), workspace=workspace, tick=False)
     with TestClient(app) as api, tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
-            viewport={"width": width, "height": height},
-        )  # fmt: skip
+        ctx = launch_chromium(pw, profile, width, height)
         try:
-            page = ctx.new_page()
-            page.goto(api.get("/api/info").json()["viser_url"])
-            page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=90_000)
+            page = open_scene(ctx, api.get("/api/info").json()["viser_url"])
             state = api.post("/api/sim/step", json={"steps": steps}).json()
             running = [r["index"] for r in state["robots"] if r["active"]]
             if running:  # show the view of a robot still in the world
@@ -96,14 +110,9 @@ def training_screenshots(
             st = panel.start()
             if st is None:
                 raise RuntimeError("the Train tab refused the run (see the message above)")
-            ctx = pw.chromium.launch_persistent_context(
-                profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
-                viewport={"width": width, "height": height},
-            )  # fmt: skip
+            ctx = launch_chromium(pw, profile, width, height)
             try:
-                page = ctx.new_page()
-                page.goto(api.get("/api/info").json()["viser_url"])
-                page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=90_000)
+                page = open_scene(ctx, api.get("/api/info").json()["viser_url"])
                 page.get_by_role("tab", name="Train").click()
                 deadline = time.monotonic() + 30 * 60
                 while time.monotonic() < deadline:  # until the run is done, or its curve has a third of its points

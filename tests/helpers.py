@@ -21,3 +21,10 @@ def make_scenario(robots, humans=(), obstacles=(), walls=(), arena_size=12.0, hu
             "sim": cfg.model_dump(),
         }
     )
+
+
+def private_xdg_dirs(tmp_path, monkeypatch) -> None:
+    """Point the XDG config/data/cache folders into ``tmp_path``: what Rerun writes there
+    (analytics settings) stays out of the home folder."""
+    for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
+        monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))

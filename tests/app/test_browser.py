@@ -6,6 +6,7 @@ Screenshots are kept under ``test-artifacts/`` (git-ignored).
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import threading
 import time
@@ -14,23 +15,19 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from hamron_app.shots import CHROMIUM, CHROMIUM_ARGS
+from hamron_app.shots import CHROMIUM, launch_chromium, open_scene
 
 from .conftest import free_port
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
-CONNECT_TIMEOUT_MS = 90_000
 
 
-@pytest.fixture
-def live_server(workspace):
-    """The real app under uvicorn in a thread, on free ports, tick thread on."""
+@contextlib.contextmanager
+def serving(app):
+    """``app`` under uvicorn in a thread on a free port (its lifespan runs: viser, the tick
+    thread); yields its base URL."""
     import uvicorn
-    from hamron_app.server import create_app
 
-    app = create_app(
-        "paper_default", policy="orca", viser_port=free_port(), workspace=workspace,
-    )  # fmt: skip
     port = free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
@@ -39,9 +36,21 @@ def live_server(workspace):
     while not server.started:
         assert thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
         time.sleep(0.05)
-    yield app, f"http://127.0.0.1:{port}"
-    server.should_exit = True
-    thread.join(timeout=20)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=20)
+
+
+@pytest.fixture
+def live_server(workspace):
+    """The real app on paper_default, robots on ORCA."""
+    from hamron_app.server import create_app
+
+    app = create_app("paper_default", policy="orca", viser_port=free_port(), workspace=workspace)
+    with serving(app) as base:
+        yield app, base
 
 
 def project(camera, point) -> tuple[float, float]:
@@ -96,16 +105,10 @@ def test_browser_places_an_obstacle_and_plays(live_server):
     viser_url = api.get("/api/info").json()["viser_url"]
     ARTIFACTS.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
-            viewport={"width": 1280, "height": 800},
-        )  # fmt: skip
+        ctx = launch_chromium(pw, profile, 1280, 800)
         try:
-            page = ctx.new_page()
+            page = open_scene(ctx, viser_url)
             page.set_default_timeout(30_000)
-            page.goto(viser_url)
-            # Connected: viser mounts its green cloud-check icon only in the "connected" state.
-            page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=CONNECT_TIMEOUT_MS)
             client = wait_for(lambda: next(iter(viser_server.get_clients().values()), None), 30, "the viser client")
             page.get_by_role("button", name="Play").wait_for()
             wait_for(lambda: client.camera.image_width > 0, 30, "the client's camera")
@@ -152,31 +155,20 @@ def test_browser_places_an_obstacle_and_plays(live_server):
 def training_server(workspace):
     """The real app under uvicorn on open_crossing (small: fast updates), runs at nice 10 and
     streaming to the live Rerun viewer; every run still alive at the end is killed."""
-    import contextlib
     import os
     import signal
 
-    import uvicorn
     from hamron_app.server import create_app
 
     app = create_app("open_crossing", policy="orca", viser_port=free_port(), workspace=workspace)
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 60
-    while not server.started:
-        assert thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
-        time.sleep(0.05)
-    try:
-        yield app, f"http://127.0.0.1:{port}"
-    finally:
-        for st in app.state.runs.statuses():
-            if st.alive and st.pid:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(st.pid, signal.SIGKILL)
-        server.should_exit = True
-        thread.join(timeout=20)
+    with serving(app) as base:
+        try:
+            yield app, base
+        finally:
+            for st in app.state.runs.statuses():
+                if st.alive and st.pid:
+                    with contextlib.suppress(ProcessLookupError, PermissionError):
+                        os.killpg(st.pid, signal.SIGKILL)
 
 
 def not_flat(page, shot: Path, timeout: float = 60.0) -> float:
@@ -208,15 +200,10 @@ def test_browser_trains_from_the_train_tab_and_opens_rerun(training_server):
     panel = app.state.gui.train
     ARTIFACTS.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
-            viewport={"width": 1280, "height": 860},
-        )  # fmt: skip
+        ctx = launch_chromium(pw, profile, 1280, 860)
         try:
-            page = ctx.new_page()
+            page = open_scene(ctx, viser_url)
             page.set_default_timeout(30_000)
-            page.goto(viser_url)
-            page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=CONNECT_TIMEOUT_MS)
             page.get_by_role("tab", name="Train").click()
             # Two updates of the default settings (64 environments x 32 steps x 3 robots each).
             row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text="Steps"))

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from hamron_app.shots import CHROMIUM, CHROMIUM_ARGS
+from hamron_app.shots import CHROMIUM, launch_chromium
 from PIL import Image  # pillow: matplotlib's dependency, in the [test] extra through hamron[plot]
 
 from hamron import palette
@@ -21,6 +21,7 @@ from hamron.recording.review import ViewerHub
 from hamron.recording.world import WorldFrame
 from hamron.sim.scenario import load_scenario
 from hamron.sim.simulator import Simulator
+from tests.helpers import private_xdg_dirs
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 RENDER_TIMEOUT_S = 60.0  # SwiftShader: the page draws its first frame in ~5-20 s here
@@ -47,16 +48,13 @@ def test_recording_opened_through_the_hub_renders(tmp_path, monkeypatch):
     from playwright.sync_api import sync_playwright
 
     assert CHROMIUM.exists(), f"{CHROMIUM} is missing: apt-get install -y chromium"
-    for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
-        monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
+    private_xdg_dirs(tmp_path, monkeypatch)
     path = _sandbox_recording(tmp_path / "recordings" / "browser.rrd")
     ARTIFACTS.mkdir(exist_ok=True)
     shot = ARTIFACTS / "rerun_review.png"
     with ViewerHub() as hub, tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
         url = hub.open(path)
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS, viewport={"width": 1200, "height": 800},
-        )  # fmt: skip
+        ctx = launch_chromium(pw, profile, 1200, 800)
         try:
             page = ctx.new_page()
             page.goto(url)

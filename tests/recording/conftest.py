@@ -9,13 +9,13 @@ import pytest
 
 from hamron.sim.scenario import load_scenario
 from hamron.sim.simulator import Simulator
+from tests.helpers import private_xdg_dirs
 
 
 @pytest.fixture(autouse=True)
 def _no_home_writes(tmp_path, monkeypatch):
     """Rerun's native binary writes analytics settings under XDG dirs: keep them in tmp."""
-    for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
-        monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
+    private_xdg_dirs(tmp_path, monkeypatch)
     warnings.filterwarnings("ignore", message=".*no footer.*")
 
 

@@ -11,7 +11,6 @@ import textwrap
 import time
 import urllib.request
 import uuid
-import warnings
 
 import numpy as np
 import pytest
@@ -29,16 +28,9 @@ from hamron.sim.simulator import Simulator
 NAMES = ("charts/success_rate", "losses/policy_loss", "reward/collision")
 
 
-@pytest.fixture(autouse=True)
-def _no_home_writes(tmp_path, monkeypatch):
-    """Rerun's native binary writes analytics settings under XDG dirs: keep them in tmp."""
-    for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
-        monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
-    warnings.filterwarnings("ignore", message=".*no footer.*")
-
-
 @pytest.fixture(scope="module")
-def world():
+def first_frame():
+    """paper_default just after its reset: (sim, state, obs)."""
     sim = Simulator(load_scenario("paper_default"), 1)
     st, obs = sim.reset(np.random.default_rng(0))
     return sim, st, obs
@@ -182,8 +174,8 @@ def test_summary_is_json_safe(tmp_path):
 
 
 # --------------------------------------------------------------------------------- world frames
-def test_world_frame_from_simulator(world):
-    sim, st, obs = world
+def test_world_frame_from_simulator(first_frame):
+    sim, st, obs = first_frame
     att = np.random.default_rng(1).random((sim.R, sim.N))
     keep = obs.mask[0].copy()
     f = WorldFrame.from_state(sim, st, 0, obs.lidar[0], att, keep)
@@ -205,8 +197,8 @@ def test_world_frame_from_simulator(world):
     assert len(g.lidar_hits) == hit[1:].sum()
 
 
-def test_world_logged_and_read_back(tmp_path, world):
-    sim, st, obs = world
+def test_world_logged_and_read_back(tmp_path, first_frame):
+    sim, st, obs = first_frame
     f = WorldFrame.from_state(sim, st, 0, obs.lidar[0], np.full((sim.R, sim.N), 0.5), obs.mask[0])
     path = tmp_path / "train.rrd"
     with TrainRecorder(path, "rid", resume=False) as rec:
