@@ -8,6 +8,11 @@ and prints the ratio. Run::
 
     python bench/train_bench.py [--updates 3] [--threads 2] [--num-envs 64] ...
     python bench/train_bench.py --threads 2 --baseline num_envs=32,rollout_steps=64,update_epochs=3,num_minibatches=4
+    python bench/train_bench.py --threads 2 --compile both --baseline compile=none   # torch.compile against eager
+
+``--compile`` sets ``TrainConfig.compile``; the warm-up update's time, printed, includes the
+compilation (inductor caches compiled graphs on disk, so a second run compiles faster than the
+first).
 """
 
 from __future__ import annotations
@@ -41,7 +46,9 @@ class Timed:
 
     def __init__(self, cfg: TrainConfig, run_dir: str):
         self.tr = Trainer(cfg, run_dir)
-        self.tr.learn(self.tr.collect())  # warm-up: compilation, allocator
+        t0 = time.perf_counter()
+        self.tr.learn(self.tr.collect())  # warm-up: numba's and torch.compile's compilation, allocator
+        self.t_warmup = time.perf_counter() - t0
         self.t_col = self.t_up = 0.0
         self.steps = 0
 
@@ -64,8 +71,9 @@ class Timed:
         c = tr.cfg
         print(
             f"{label}: {tr.R} robots x {tr.E} envs, T={c.rollout_steps}, epochs={c.update_epochs} x {c.num_minibatches} minibatches,"
-            f" {c.precision}, threads={c.threads}; {tr.net.num_parameters():,} parameters"
+            f" {c.precision}, threads={c.threads}, torch.compile: {c.compile}; {tr.net.num_parameters():,} parameters"
         )
+        print(f"  warm-up update (compilation included): {self.t_warmup:.1f} s")
         print(f"  rollout (simulate + infer): {self.steps / self.t_col:,.0f} robot-steps/s   update: {self.steps / self.t_up:,.0f} robot-steps/s")
         print(f"  end-to-end: {self.end_to_end:,.0f} robot-steps/s (target >= 5,000)")
 
@@ -78,8 +86,9 @@ def main() -> None:
         p.add_argument("--" + name.replace("_", "-"), type=int, default=None)
     p.add_argument("--precision", default=None)
     p.add_argument("--baseline", default=None, help="FIELD=VALUE,... : a second configuration (the first's settings plus these), timed alternately")
+    p.add_argument("--compile", default=None, help="torch.compile: none, inference, update or both (TrainConfig.compile)")
     args = p.parse_args()
-    over = {k: getattr(args, k) for k in (*FIELDS, "precision") if getattr(args, k) is not None}
+    over = {k: getattr(args, k) for k in (*FIELDS, "precision", "compile") if getattr(args, k) is not None}
     cfg = TrainConfig(robots=args.robots, total_steps=10**9, **over)
     base_cfg = None if args.baseline is None else TrainConfig.model_validate(cfg.model_dump() | parse_overrides(args.baseline))
     with tempfile.TemporaryDirectory() as tmp:

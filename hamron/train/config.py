@@ -52,16 +52,22 @@ class TrainConfig(BaseModel):
         "bfloat16", description="Autocast dtype of the update's forward pass on the CPU (bfloat16 is faster on CPUs with AMX; docs/training.md, Speed)."
     )
 
+    compile: Literal["none", "inference", "update", "both"] = Field(
+        "none",
+        description="torch.compile (inductor) the rollout's inference, the update's loss (forward and backward), or both: 1.02-1.13x end to end, changes results in the last bits, costs 15-90 s of compilation at the start (docs/training.md, Speed).",
+    )
+
     checkpoint_every: int = Field(10, ge=1, description="Save a checkpoint every N updates (a kill -9 loses at most this).")
     eval_every: int = Field(25, ge=1, description="Draw one evaluation episode in the recording every N updates.")
     log_every: int = Field(1, ge=1, description="Log scalars every N updates.")
 
 
 # The settings a resumed run may change: when it stops, saves and records, and how many threads
-# it runs on. None of them changes what one update computes from the checkpoint (the step budget
-# does re-time the learning-rate annealing, as a longer run would; another thread count gives
-# other rounding, so the run is no longer bit-identical to an uninterrupted one).
-CHANGEABLE_ON_RESUME = frozenset({"total_steps", "checkpoint_every", "eval_every", "log_every", "threads"})
+# it runs on, and what it compiles. None of them changes what one update computes from the
+# checkpoint (the step budget does re-time the learning-rate annealing, as a longer run would;
+# another thread count or compile setting gives other rounding, so the run is no longer
+# bit-identical to an uninterrupted one).
+CHANGEABLE_ON_RESUME = frozenset({"total_steps", "checkpoint_every", "eval_every", "log_every", "threads", "compile"})
 
 
 class ResumeConflict(ValueError):

@@ -21,6 +21,7 @@ import functools
 import math
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -128,6 +129,36 @@ def ppo_loss(
     return loss, stats
 
 
+LossFn = Callable[[HamronNet, dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor]]]
+
+
+def make_minibatch_loss(cfg: TrainConfig, device_type: str) -> LossFn:
+    """The update's loss of one minibatch, ``loss_fn(net, d, h0) -> (loss, stats)``: the
+    network's forward pass over the minibatch's GRU sequences (``d``: the rollout's buffers,
+    advantages ``adv`` and returns ``ret``, each ``[L, n, ...]``; ``h0 [n, H]``) under the
+    configured autocast, then :func:`ppo_loss`. The settings are bound as Python constants, so
+    that ``torch.compile`` can trace the whole function into one graph (forward and backward)."""
+    bf16 = cfg.precision == "bfloat16"
+    coefs = dict(
+        clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, norm_adv=cfg.norm_adv, clip_vloss=cfg.clip_vloss
+    )
+
+    def loss_fn(net: HamronNet, d: dict[str, torch.Tensor], h0: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
+            out = net.forward_sequence(
+                d["lidar"], d["state"], d["nodes"], d["mask"], h0, d["starts"],
+                deterministic_mask=False, gumbel_noise=d["noise"],
+            )  # fmt: skip
+        mean, log_std, value = out.mean.float(), out.log_std.float(), out.value.float()
+        dist = torch.distributions.Normal(mean, log_std.exp())
+        return ppo_loss(
+            dist.log_prob(d["actions"]).sum(-1), d["logprobs"], d["adv"], value, d["values"], d["ret"],
+            dist.entropy().sum(-1), d["valid"], **coefs,
+        )  # fmt: skip
+
+    return loss_fn
+
+
 def clip_to_speed(action: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """Clip (vx, vy) to norm <= the robot's preferred speed (state column pref_speed)."""
     vmax = state[..., S["pref_speed"]]
@@ -186,7 +217,18 @@ def obs_tensors(obs: Observation, device) -> tuple[torch.Tensor, ...]:
 class Trainer:
     """Owns the environments, the network, the optimiser and the run folder."""
 
-    def __init__(self, cfg: TrainConfig, run_dir: Path, scenario: Scenario | None = None, net_config: HamronNetConfig | None = None, recorder=None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        run_dir: Path,
+        scenario: Scenario | None = None,
+        net_config: HamronNetConfig | None = None,
+        recorder=None,
+    ):
+        """``cfg.compile`` runs the rollout's per-step forward pass (``inference``), the update's
+        loss, forward and backward (``update``), or both through ``torch.compile`` (inductor); off
+        by default: it changes the results in the last bits (float32 inference: about 3e-7) and
+        costs compile time at the start (docs/training.md, "Speed")."""
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         # The simulator's kernels share the cores with torch: oversubscribed OpenMP threads
@@ -210,6 +252,11 @@ class Trainer:
         self.net_config = net_config or HamronNetConfig.from_sim(scenario.sim)
         self.net = HamronNet(self.net_config).to(self.device)
         self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=1e-5)
+        loss_fn = make_minibatch_loss(cfg, self.device.type)
+        self._loss_fn = torch.compile(loss_fn, dynamic=False) if cfg.compile in ("update", "both") else loss_fn
+        # Only the rollout's per-step call, whose batch is always B agents: the bootstrap calls
+        # have other shapes and would recompile.
+        self._act = torch.compile(self.net, dynamic=False) if cfg.compile in ("inference", "both") else self.net
         self.sample_gen = torch.Generator().manual_seed(cfg.seed + 1)  # actions and Gumbel noise
         self.shuffle_rng = np.random.default_rng(cfg.seed + 2)
         self.batch_steps = cfg.rollout_steps * self.B
@@ -238,6 +285,7 @@ class Trainer:
         returns: list[float] = []
         term_sums = {k: 0.0 for k in REWARD_TERMS}
         chunk_h = []
+        finals: list[tuple[torch.Tensor, ...]] = []  # truncated agents' final observations, bootstrapped after the loop
         for t in range(cfg.rollout_steps):
             if t % cfg.chunk_len == 0:
                 chunk_h.append(self.hidden.clone())
@@ -247,7 +295,7 @@ class Trainer:
             buf.starts[t] = self.next_start
             noise = sample_gumbel((self.B, mask.shape[1], 2), self.sample_gen).to(dev)
             buf.noise[t] = noise
-            out = self.net(lidar, state, nodes, mask, self.hidden, deterministic_mask=False, gumbel_noise=noise)
+            out = self._act(lidar, state, nodes, mask, self.hidden, deterministic_mask=False, gumbel_noise=noise)
             std = out.log_std.exp()
             action = out.mean + std * torch.randn(out.mean.shape, generator=self.sample_gen).to(dev)
             logp = out.dist().log_prob(action).sum(-1)
@@ -257,10 +305,9 @@ class Trainer:
             r = reward.reshape(-1)
             trunc = truncated.reshape(-1)
             h_next = out.h_new
-            rew_t = torch.as_tensor(r * cfg.reward_scale, dtype=torch.float32, device=dev)
+            buf.rewards[t] = torch.as_tensor(r * cfg.reward_scale, dtype=torch.float32, device=dev)
             if trunc.any() and info["final_obs"] is not None:
-                rew_t += cfg.gamma * self._final_values(info, h_next, trunc)
-            buf.rewards[t] = rew_t
+                finals.append(self._final_inputs(t, info, h_next, trunc))
             done = (terminated | truncated).reshape(-1)
             buf.dones[t] = torch.as_tensor(done, dtype=torch.float32, device=dev)
             reset = torch.as_tensor(info["reset_agents"].reshape(-1), device=dev)
@@ -275,6 +322,8 @@ class Trainer:
             log.add_info(info, where=full)
             for k in REWARD_TERMS:
                 term_sums[k] += float(info[k].sum())
+        if finals:
+            self._add_final_values(buf.rewards, finals)
         lidar, state, nodes, mask, _ = obs_tensors(self.obs, dev)
         out = self.net(lidar, state, nodes, mask, self.hidden, deterministic_mask=True)
         self.global_step += self.batch_steps
@@ -290,16 +339,27 @@ class Trainer:
             })  # fmt: skip
         return Rollout(buffers=buf, chunk_h=torch.stack(chunk_h), next_value=out.value, stats=stats)
 
-    def _final_values(self, info: dict, h_next: torch.Tensor, trunc: np.ndarray) -> torch.Tensor:
-        """V(final observation) for truncated agents (others 0), with their pre-reset hidden state."""
+    def _final_inputs(self, t: int, info: dict, h_next: torch.Tensor, trunc: np.ndarray) -> tuple[torch.Tensor, ...]:
+        """What V(final observation) of step ``t``'s truncated agents needs, one row per such
+        agent: ``(steps, agents, lidar, state, nodes, mask, h)`` with ``steps`` = t, their final
+        observations (copies: the simulator may reuse its arrays) and pre-reset hidden states."""
         done_envs = np.flatnonzero(info["env_done"])
-        final = info["final_obs"]  # batch [len(done_envs), R]
-        agents = (done_envs[:, None] * self.R + np.arange(self.R)).reshape(-1)
-        lidar, state, nodes, mask, _ = obs_tensors(final, self.device)
-        out = self.net(lidar, state, nodes, mask, h_next[agents], deterministic_mask=True)
-        v = torch.zeros(self.B, device=self.device)
-        v[agents] = out.value.float()
-        return v * torch.as_tensor(trunc, dtype=torch.float32, device=self.device)
+        agents = (done_envs[:, None] * self.R + np.arange(self.R)).reshape(-1)  # final_obs's rows
+        rows = np.flatnonzero(trunc[agents])  # terminated agents do not bootstrap
+        lidar, state, nodes, mask, _ = obs_tensors(info["final_obs"], self.device)
+        agents_t, rows = torch.as_tensor(agents[rows], device=self.device), torch.as_tensor(rows, device=self.device)
+        steps = torch.full((len(rows),), t, dtype=torch.long, device=self.device)
+        return steps, agents_t, lidar[rows], state[rows], nodes[rows], mask[rows], h_next[agents_t]
+
+    def _add_final_values(self, rewards: torch.Tensor, finals: list[tuple[torch.Tensor, ...]]) -> None:
+        """Add gamma * V(final observation) to the rewards ``[T, B]`` of the truncated agents, all
+        steps of the rollout in one forward pass (the network does not change during a rollout;
+        one call instead of one per step that had truncations: about 11% of the rollout's time)."""
+        steps, agents, lidar, state, nodes, mask, h = (torch.cat(x) for x in zip(*finals, strict=True))
+        if len(agents) == 0:
+            return
+        out = self.net(lidar, state, nodes, mask, h, deterministic_mask=True)
+        rewards[steps, agents] += self.cfg.gamma * out.value.float()
 
     # ------------------------------------------------------------------------ update
     def learn(self, rollout: Rollout) -> dict[str, float]:
@@ -319,11 +379,6 @@ class Trainer:
         h0 = rollout.chunk_h.reshape(C * B, -1)
         n_seq = C * B
         mb = max(1, n_seq // cfg.num_minibatches)
-        autocast = (
-            torch.autocast(self.device.type, dtype=torch.bfloat16)
-            if cfg.precision == "bfloat16"
-            else contextlib.nullcontext()
-        )
         stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm")}
         self.net.train()
         for _epoch in range(cfg.update_epochs):
@@ -331,18 +386,7 @@ class Trainer:
             for start in range(0, n_seq, mb):
                 idx = torch.as_tensor(order[start : start + mb], device=self.device)
                 d = {k: v[:, idx] for k, v in data.items()}
-                with autocast:
-                    out = self.net.forward_sequence(
-                        d["lidar"], d["state"], d["nodes"], d["mask"], h0[idx], d["starts"],
-                        deterministic_mask=False, gumbel_noise=d["noise"],
-                    )  # fmt: skip
-                mean, log_std, value = out.mean.float(), out.log_std.float(), out.value.float()
-                dist = torch.distributions.Normal(mean, log_std.exp())
-                loss, terms = ppo_loss(
-                    dist.log_prob(d["actions"]).sum(-1), d["logprobs"], d["adv"], value, d["values"], d["ret"],
-                    dist.entropy().sum(-1), d["valid"], clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef,
-                    ent_coef=cfg.ent_coef, norm_adv=cfg.norm_adv, clip_vloss=cfg.clip_vloss,
-                )  # fmt: skip
+                loss, terms = self._loss_fn(self.net, d, h0[idx])
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)  # before clipping
@@ -510,7 +554,8 @@ class Trainer:
         data = read_training_state(run_dir)
         cfg = resume_config(TrainConfig.model_validate(data["train_config"]), changes or {})
         scenario = Scenario.model_validate(data["scenario"])
-        trainer = cls(cfg, run_dir, scenario=scenario, net_config=HamronNetConfig.model_validate(data["net_config"]), recorder=recorder)
+        net_config = HamronNetConfig.model_validate(data["net_config"])
+        trainer = cls(cfg, run_dir, scenario=scenario, net_config=net_config, recorder=recorder)
         trainer.restore(data)
         return trainer
 
