@@ -10,7 +10,6 @@ frame's). The file appears, complete, when the recording stops.
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ import numpy as np
 from hamron.recording.episodes import EpisodeRecorder
 from hamron.recording.world import WorldFrame
 from hamron.sim.scenario import check_name
+from hamron.workspace import timestamped_name
 
 from .sandbox import Sandbox, WorldSnapshot
 
@@ -49,12 +49,9 @@ class SandboxRecorder:
         """The recording in progress (None when not recording)."""
         return self._rec
 
-    def default_name(self) -> str:
-        return f"{self.sb.scenario.name}_{time.strftime('%m%d_%H%M%S')}"[-64:]
-
     def start(self, name: str | None = None) -> Path:
         """Record from the frame shown now into ``recordings/NAME.rrd`` (a new name)."""
-        name = self.default_name() if not name else name
+        name = name or timestamped_name(self.sb.scenario.name)
         try:
             check_name(name)
         except ValueError as e:
@@ -67,6 +64,7 @@ class SandboxRecorder:
                 raise RecordingConflict(f"{path.name} exists: choose another name")
             self._rec = EpisodeRecorder(path, name)
             self._last = None
+            self.sb.on_frame(self)  # only while recording: a hook costs a snapshot per step
         with self.sb.lock:  # the frame shown now is the first one
             self(self.sb.snapshot())
         return path
@@ -75,6 +73,7 @@ class SandboxRecorder:
         """Finish the file (it appears at its name now); the recorder, or None when not recording."""
         with self.lock:
             rec, self._rec = self._rec, None
+        self.sb.remove_frame_hook(self)
         if rec is not None:
             rec.close()
         return rec
@@ -100,6 +99,7 @@ class SandboxRecorder:
             rec.log_frame(snap.episode, snap.t * snap.dt, frame, terms)
         except Exception as e:  # a full disk: stop recording, keep the sandbox running
             self._rec = None
+            sb.remove_frame_hook(self)
             try:
                 rec.close()
             except Exception:

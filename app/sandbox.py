@@ -601,6 +601,12 @@ class Sandbox:
         with self.lock:
             self._frame_hooks.append(fn)
 
+    def remove_frame_hook(self, fn: Callable[[WorldSnapshot], None]) -> None:
+        """Stop calling ``fn`` (see :meth:`on_frame`); nothing when it is not a hook."""
+        with self.lock:
+            if fn in self._frame_hooks:
+                self._frame_hooks.remove(fn)
+
     def clear_listeners(self) -> None:
         with self.lock:
             self._frame_listeners.clear()

@@ -308,7 +308,6 @@ def create_app(
         server = viser.ViserServer(host=viser_host or host, port=viser_port, label="hamron sandbox", verbose=False)
         scene = SceneView(server, overlays)
         gui = SandboxGui(server, sb, scene, runs=runs, viewer_url=live_viewer_url, recorder=recorder)
-        sb.on_frame(recorder)
         sb.add_listener(scene.update)
         sb.add_listener(gui.refresh)
         sb.on_message(gui.notify)

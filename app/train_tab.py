@@ -8,7 +8,6 @@ own; the tick thread calls :meth:`TrainPanel.refresh` about once a second.
 
 from __future__ import annotations
 
-import time
 from argparse import ArgumentTypeError
 from collections.abc import Callable
 
@@ -17,6 +16,7 @@ import viser
 
 from hamron import palette
 from hamron.train.cli import parse_steps
+from hamron.workspace import timestamped_name
 
 from .runs import LIVE, RunError, RunManager, RunStatus, request_config
 from .sandbox import Sandbox
@@ -24,11 +24,6 @@ from .sandbox import Sandbox
 LIVE_LABEL = "live (the scene being edited)"
 NO_RUN = "(no run yet)"
 Notify = Callable[..., None]  # (level, text, client=None)
-
-
-def default_run_name(scenario: str) -> str:
-    """A fresh run name from the scenario and the time: ``doorway_1216_0812``."""
-    return f"{scenario}_{time.strftime('%m%d_%H%M%S')}"[-64:]
 
 
 def duration(seconds: float) -> str:
@@ -67,7 +62,7 @@ class TrainPanel:
         self.sb, self.runs, self.notify, self.viewer_url = sandbox, runs, notify, viewer_url
         cat = sandbox.catalog
         gui.add_markdown("Train HAMRON (IPPO) on the scene you built, in a process of its own; watch it learn here and in Rerun.")
-        self.name = gui.add_text("Run name", initial_value=default_run_name(sandbox.scenario.name))
+        self.name = gui.add_text("Run name", initial_value=timestamped_name(sandbox.scenario.name))
         self.scenario = gui.add_dropdown("Scenario", options=[LIVE_LABEL, *cat.scenario_names()], initial_value=LIVE_LABEL)
         self.robots = gui.add_number("Robots", initial_value=0, min=0, max=64, step=1, hint="robots per environment; 0: the scene's")
         self.steps = gui.add_text("Steps", initial_value="200k", hint="the budget in robot-steps: 200k, 2M")
@@ -101,7 +96,7 @@ class TrainPanel:
             self.notify("error", f"training refused: {e}", client)
             return None
         self.notify("info", f"training {st.name} on {config.scenario} for {config.total_steps:,} steps", client)
-        self.name.value = default_run_name(self.sb.scenario.name)
+        self.name.value = timestamped_name(self.sb.scenario.name)
         self.refresh(select=st.name)
         return st
 
@@ -167,4 +162,4 @@ class TrainPanel:
             self.plot.data = (np.arange(2, dtype=np.float64), z, z)
 
 
-__all__ = ["TrainPanel", "default_run_name", "run_text"]
+__all__ = ["TrainPanel", "run_text"]

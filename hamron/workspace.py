@@ -83,3 +83,10 @@ def _checkpoints(directory: Path, names: list[str] | None = None) -> list[tuple[
         return []
     paths = sorted(directory.glob(f"*/{POLICY_FILE}")) if names is None else [directory / n / POLICY_FILE for n in names]
     return [(p.parent.name, p) for p in paths if p.is_file()]
+
+
+def timestamped_name(prefix: str) -> str:
+    """A fresh item name from ``prefix`` and the time (``doorway_1216_081802``), at most 64 characters."""
+    import time
+
+    return f"{prefix}_{time.strftime('%m%d_%H%M%S')}"[-64:]
