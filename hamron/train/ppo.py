@@ -41,7 +41,7 @@ from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.simulator import REWARD_TERMS
 from hamron.sim.state import TIMEOUT
 from hamron.train.config import TrainConfig, resume_config
-from hamron.train.progress import ProgressWriter, Status
+from hamron.train.progress import PROGRESS_FILE, ProgressWriter, Status
 
 
 def resolve_device(name: str) -> torch.device:
@@ -549,7 +549,7 @@ class Trainer:
     def from_checkpoint(cls, run_dir: Path, changes: dict[str, Any] | None = None, recorder=None) -> Trainer:
         """Continue the run in ``run_dir`` from its training checkpoint. ``changes``: settings to
         change (see :func:`~hamron.train.config.resume_config`; others must repeat the saved ones)."""
-        for name in (TRAINING_FILE, POLICY_FILE):  # what a writer killed mid-write left behind
+        for name in (TRAINING_FILE, POLICY_FILE, PROGRESS_FILE):  # what a writer killed mid-write left behind
             remove_stale_temporaries(Path(run_dir) / name)
         data = read_training_state(run_dir)
         cfg = resume_config(TrainConfig.model_validate(data["train_config"]), changes or {})
