@@ -9,6 +9,11 @@ and prints the ratio. Run::
     python bench/train_bench.py [--updates 3] [--threads 2] [--num-envs 64] ...
     python bench/train_bench.py --threads 2 --baseline num_envs=32,rollout_steps=64,update_epochs=3,num_minibatches=4
     python bench/train_bench.py --threads 2 --compile both --baseline compile=none   # torch.compile against eager
+    python bench/train_bench.py --workers 2 --threads 1 --baseline workers=1,threads=2   # 2 processes against 1
+
+Each configuration runs with its own thread count (set on its turn: thread counts are
+process-wide); with ``workers`` > 1 its worker processes run beside it, and wait while the other
+configuration takes its turn.
 
 ``--compile`` sets ``TrainConfig.compile``; the warm-up update's time, printed, includes the
 compilation (inductor caches compiled graphs on disk, so a second run compiles faster than the
@@ -22,10 +27,13 @@ import os
 import tempfile
 import time
 
+import numba
+import torch
+
 from hamron.train.config import TrainConfig
 from hamron.train.ppo import Trainer
 
-FIELDS = ("num_envs", "rollout_steps", "chunk_len", "update_epochs", "num_minibatches", "threads")
+FIELDS = ("num_envs", "rollout_steps", "chunk_len", "update_epochs", "num_minibatches", "threads", "workers")
 
 
 def parse_overrides(text: str) -> dict[str, object]:
@@ -35,32 +43,41 @@ def parse_overrides(text: str) -> dict[str, object]:
         key, sep, value = (part.strip() for part in item.partition("="))
         if not sep or key not in TrainConfig.model_fields:
             raise SystemExit(f"--baseline: '{item}' is not FIELD=VALUE with a TrainConfig field")
-        if key == "threads":  # thread counts are process-wide: both would run on the last one set
-            raise SystemExit("--baseline: threads cannot differ within one process; use --threads for both")
         out[key] = value
     return out
 
 
+def use_threads(n: int) -> None:
+    """Torch's and numba's thread counts are process-wide: each trainer sets its own on its turn
+    (numba first, as Trainer does: starting its OpenMP layer resets the count)."""
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    torch.set_num_threads(n)
+
+
 class Timed:
-    """One trainer and the time its rollouts and updates took."""
+    """One trainer (with its worker processes, if any) and the time its rollouts and updates
+    took, in rank 0 (with workers, rank 0's update includes waiting for the others)."""
 
     def __init__(self, cfg: TrainConfig, run_dir: str):
         self.tr = Trainer(cfg, run_dir)
         t0 = time.perf_counter()
-        self.tr.learn(self.tr.collect())  # warm-up: numba's and torch.compile's compilation, allocator
+        self.tr.run_update()  # warm-up: numba's and torch.compile's compilation, allocator
         self.t_warmup = time.perf_counter() - t0
-        self.t_col = self.t_up = 0.0
+        self.tr.time_rollout = self.tr.time_update = 0.0
         self.steps = 0
 
     def one_update(self) -> None:
-        t0 = time.perf_counter()
-        rollout = self.tr.collect()
-        t1 = time.perf_counter()
-        self.tr.learn(rollout)
-        t2 = time.perf_counter()
-        self.t_col += t1 - t0
-        self.t_up += t2 - t1
+        use_threads(self.tr.cfg.threads)
+        self.tr.run_update()
         self.steps += self.tr.batch_steps
+
+    @property
+    def t_col(self) -> float:
+        return self.tr.time_rollout
+
+    @property
+    def t_up(self) -> float:
+        return self.tr.time_update
 
     @property
     def end_to_end(self) -> float:
@@ -71,11 +88,11 @@ class Timed:
         c = tr.cfg
         print(
             f"{label}: {tr.R} robots x {tr.E} envs, T={c.rollout_steps}, epochs={c.update_epochs} x {c.num_minibatches} minibatches,"
-            f" {c.precision}, threads={c.threads}, torch.compile: {c.compile}; {tr.net.num_parameters():,} parameters"
+            f" {c.precision}, workers={c.workers} x threads={c.threads}, torch.compile: {c.compile}; {tr.net.num_parameters():,} parameters"
         )
         print(f"  warm-up update (compilation included): {self.t_warmup:.1f} s")
         print(f"  rollout (simulate + infer): {self.steps / self.t_col:,.0f} robot-steps/s   update: {self.steps / self.t_up:,.0f} robot-steps/s")
-        print(f"  end-to-end: {self.end_to_end:,.0f} robot-steps/s (target >= 5,000)")
+        print(f"  end-to-end: {self.end_to_end:,.0f} robot-steps/s (target >= 12,000)")
 
 
 def main() -> None:
@@ -95,9 +112,13 @@ def main() -> None:
         runs = {"this": Timed(cfg, os.path.join(tmp, "a"))}
         if base_cfg is not None:
             runs["baseline"] = Timed(base_cfg, os.path.join(tmp, "b"))
-        for _ in range(args.updates):
+        try:
+            for _ in range(args.updates):
+                for timed in runs.values():
+                    timed.one_update()
+        finally:
             for timed in runs.values():
-                timed.one_update()
+                timed.tr.close()
     print(f"paper_default; load {os.getloadavg()[0]:.2f}")
     for label, timed in runs.items():
         timed.report(label)

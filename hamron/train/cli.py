@@ -58,7 +58,7 @@ def add_train_parser(sub) -> None:
     p.add_argument(
         "--resume", action="store_true",
         help="continue the run in --run from its last checkpoint; of the training settings only --steps,"
-        " --checkpoint-every, --eval-every, --log-every and --threads may change (others must repeat the saved value)",
+        " --checkpoint-every, --eval-every, --log-every, --snapshot-every, --threads and --compile may change (others must repeat the saved value)",
     )  # fmt: skip
     p.add_argument("--steps", type=parse_steps, default=None, help="training budget in robot-steps (e.g. 10M)")
     p.add_argument("--rerun-connect", default=None, help="also stream to a running Rerun viewer at this gRPC URL")
@@ -98,6 +98,7 @@ def option_text(field: str, value: object) -> str:
 def cmd_train(args) -> int:
     from hamron.recording.writer import TrainRecorder
     from hamron.train.ppo import Trainer, read_training_state
+    from hamron.train.workers import WorkerFailed
 
     run: Path = args.run
     ckpt = run / TRAINING_FILE
@@ -141,20 +142,22 @@ def cmd_train(args) -> int:
         recorder = TrainRecorder(run / "train.rrd", rec_id, resume=False, **rec_kwargs)
         trainer = Trainer(cfg, run, recorder=recorder)
         print(
-            f"training {trainer.scenario.name} with {trainer.R} robots x {trainer.E} envs for {cfg.total_steps:,} robot-steps;"
+            f"training {trainer.scenario.name} with {trainer.R} robots x {cfg.num_envs} envs"
+            f"{f' in {cfg.workers} processes' if cfg.workers > 1 else ''} for {cfg.total_steps:,} robot-steps;"
             f" network {trainer.net.num_parameters():,} parameters; run folder {run}"
         )
-    failure: OSError | None = None
+    failure: Exception | None = None
     try:
         last = trainer.train(progress=not args.no_progress)
-    except OSError as e:  # a checkpoint (or the recording) could not be written
+    except (OSError, WorkerFailed) as e:  # a checkpoint (or the recording) could not be written; a worker died
         failure = e
     finally:
+        trainer.close()
         with contextlib.suppress(Exception) if failure else contextlib.nullcontext():  # the first error is the one to report
             recorder.close()
     if failure is not None:
         print(f"hamron train: error: {failure}; stopped at step {trainer.global_step:,}", file=sys.stderr)
-        print(f"hamron train: {saved_text(trainer.saved_step, ckpt)}", file=sys.stderr)
+        print(f"hamron train: {saved_text(trainer.saved_step, ckpt, disk_error=isinstance(failure, OSError))}", file=sys.stderr)
         return 1
     state = "stopped" if trainer.stop_requested else "finished"
     print(
@@ -164,11 +167,12 @@ def cmd_train(args) -> int:
     return 0
 
 
-def saved_text(saved_step: int | None, ckpt: Path) -> str:
+def saved_text(saved_step: int | None, ckpt: Path, disk_error: bool = True) -> str:
     """What a stopped run has on disk to resume from."""
     if saved_step is None:
         return f"no checkpoint was written; {ckpt} does not exist yet"
-    return f"the last checkpoint, {ckpt} (step {saved_step:,}), is intact: continue with --resume once the disk takes writes again"
+    when = " once the disk takes writes again" if disk_error else ""
+    return f"the last checkpoint, {ckpt} (step {saved_step:,}), is intact: continue with --resume{when}"
 
 
 def add_export_parser(sub) -> None:

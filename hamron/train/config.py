@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hamron.sim.config import SEED_MAX
 
@@ -18,6 +18,10 @@ class TrainConfig(BaseModel):
     seed: int = Field(0, ge=0, le=SEED_MAX, description="Seed of the environments, the network initialisation and sampling.")
     device: str = Field("cpu", description="Torch device: 'cpu', 'cuda' or 'auto' (a GPU when present).")
     threads: int = Field(1, ge=1, description="Torch CPU threads (1 avoids slow small ops on a busy machine).")
+    workers: int = Field(
+        1, ge=1, le=64,
+        description="Data-parallel processes, each with num_envs / workers environments and its own threads; gradients are averaged (2 at 1 thread each: the fastest on 2 cores; docs/training.md, Speed).",
+    )  # fmt: skip
 
     num_envs: int = Field(
         64, ge=1, description="Parallel environments E; agents per rollout step = E x robots (64: inference in batches twice as large as with 32, so faster rollouts; docs/training.md, Speed)."
@@ -60,6 +64,15 @@ class TrainConfig(BaseModel):
     checkpoint_every: int = Field(10, ge=1, description="Save a checkpoint every N updates (a kill -9 loses at most this).")
     eval_every: int = Field(25, ge=1, description="Draw one evaluation episode in the recording every N updates.")
     log_every: int = Field(1, ge=1, description="Log scalars every N updates.")
+    snapshot_every: int | None = Field(
+        None, ge=1, description="Also keep the policy every N updates in RUN/snapshots/ (None: never), e.g. for the time to a target (bench/time_to_target.py)."
+    )
+
+    @model_validator(mode="after")
+    def _envs_split_over_workers(self) -> TrainConfig:
+        if self.num_envs % self.workers:
+            raise ValueError(f"workers: {self.workers} processes cannot share num_envs = {self.num_envs} environments evenly")
+        return self
 
 
 # The settings a resumed run may change: when it stops, saves and records, and how many threads
@@ -67,7 +80,7 @@ class TrainConfig(BaseModel):
 # checkpoint (the step budget does re-time the learning-rate annealing, as a longer run would;
 # another thread count or compile setting gives other rounding, so the run is no longer
 # bit-identical to an uninterrupted one).
-CHANGEABLE_ON_RESUME = frozenset({"total_steps", "checkpoint_every", "eval_every", "log_every", "threads", "compile"})
+CHANGEABLE_ON_RESUME = frozenset({"total_steps", "checkpoint_every", "eval_every", "log_every", "snapshot_every", "threads", "compile"})
 
 
 class ResumeConflict(ValueError):

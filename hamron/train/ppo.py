@@ -42,6 +42,9 @@ from hamron.sim.simulator import REWARD_TERMS
 from hamron.sim.state import TIMEOUT
 from hamron.train.config import TrainConfig, resume_config
 from hamron.train.progress import PROGRESS_FILE, ProgressWriter, Status
+from hamron.train.workers import Collective, WorkerGroup, merge_stats, weights_digest, worker_seed
+
+SNAPSHOT_FOLDER = "snapshots"  # policy exports kept every snapshot_every updates (time to target)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -224,11 +227,18 @@ class Trainer:
         scenario: Scenario | None = None,
         net_config: HamronNetConfig | None = None,
         recorder=None,
+        rank: int = 0,
+        resume: bool = False,
     ):
-        """``cfg.compile`` runs the rollout's per-step forward pass (``inference``), the update's
+        """``rank``: this process's place among ``cfg.workers`` data-parallel processes (rank 0, the
+        default, starts the others and alone writes the run folder; :mod:`hamron.train.workers`);
+        ``resume``: the workers continue from the run's checkpoint too (:meth:`from_checkpoint`).
+
+        ``cfg.compile`` runs the rollout's per-step forward pass (``inference``), the update's
         loss, forward and backward (``update``), or both through ``torch.compile`` (inductor); off
         by default: it changes the results in the last bits (float32 inference: about 3e-7) and
         costs compile time at the start (docs/training.md, "Speed")."""
+        self.created_at = time.perf_counter()
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         # The simulator's kernels share the cores with torch: oversubscribed OpenMP threads
@@ -243,8 +253,11 @@ class Trainer:
             if cfg.robots is not None:
                 scenario = scenario.with_robots(cfg.robots)
         self.scenario = scenario
-        self.env = VectorEnv(scenario, num_envs=cfg.num_envs, seed=cfg.seed, end_mode="respawn")
-        self.E, self.R = cfg.num_envs, self.env.num_robots
+        self.rank, self.world = rank, cfg.workers
+        seed = worker_seed(cfg.seed, rank)
+        # This process's share of the environments (E, B: local; batch_steps: all processes').
+        self.env = VectorEnv(scenario, num_envs=cfg.num_envs // cfg.workers, seed=seed, end_mode="respawn")
+        self.E, self.R = self.env.num_envs, self.env.num_robots
         self.B = self.E * self.R
         if cfg.rollout_steps % cfg.chunk_len:
             raise ValueError("chunk_len must divide rollout_steps")
@@ -257,9 +270,9 @@ class Trainer:
         # Only the rollout's per-step call, whose batch is always B agents: the bootstrap calls
         # have other shapes and would recompile.
         self._act = torch.compile(self.net, dynamic=False) if cfg.compile in ("inference", "both") else self.net
-        self.sample_gen = torch.Generator().manual_seed(cfg.seed + 1)  # actions and Gumbel noise
-        self.shuffle_rng = np.random.default_rng(cfg.seed + 2)
-        self.batch_steps = cfg.rollout_steps * self.B
+        self.sample_gen = torch.Generator().manual_seed(seed + 1)  # actions and Gumbel noise
+        self.shuffle_rng = np.random.default_rng(seed + 2)
+        self.batch_steps = cfg.rollout_steps * self.B * self.world
         self.num_updates = max(1, math.ceil(cfg.total_steps / self.batch_steps))
         self.global_step = 0
         self.update = 0
@@ -268,12 +281,37 @@ class Trainer:
         # Carried across rollouts (and saved in checkpoints):
         self.obs = self.env.reset()
         if cfg.stagger_episodes:
-            self.env.stagger(np.random.default_rng(cfg.seed + 3))
+            self.env.stagger(np.random.default_rng(seed + 3))
         self.hidden = self.net.initial_state(self.B, self.device)
         self.next_start = torch.ones(self.B, dtype=torch.bool, device=self.device)
         self.ep_return = np.zeros(self.B)
         self.wall_time = 0.0
         self.saved_step: int | None = None  # global step of the last training checkpoint written or restored
+        self.time_rollout = self.time_update = 0.0  # seconds spent in each, for the benchmark
+        # The other processes of a data-parallel run (rank 0 starts them; a worker's link is set
+        # by hamron.train.workers once it has set up).
+        self.workers: WorkerGroup | None = None
+        self.stop_requested_by_all = False  # an agreed stop: every worker has left its loop
+        self.collective: Collective | None = None
+        if self.world > 1 and rank == 0:
+            self.workers = WorkerGroup(cfg, self.run_dir, scenario, self.net_config, resume)
+            self.collective = self.workers.collective
+
+    def close(self) -> None:
+        """End the worker processes of a data-parallel run (they stop with the budget or an
+        agreed stop, which this waits for); nothing to do with one process."""
+        if self.workers is not None:
+            if self.update < self.num_updates and not self.stop_requested_by_all:
+                with contextlib.suppress(RuntimeError):  # a worker that failed has broken the group
+                    self.collective.agree(True)  # the workers wait at the start of the next update: end them
+            self.workers.close()
+            self.workers = None
+
+    def __enter__(self) -> Trainer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # ----------------------------------------------------------------------- rollout
     @torch.no_grad()
@@ -327,7 +365,7 @@ class Trainer:
         lidar, state, nodes, mask, _ = obs_tensors(self.obs, dev)
         out = self.net(lidar, state, nodes, mask, self.hidden, deterministic_mask=True)
         self.global_step += self.batch_steps
-        stats = {f"{k}": v / self.batch_steps for k, v in term_sums.items()}
+        stats = {f"{k}": v / (cfg.rollout_steps * self.B) for k, v in term_sums.items()}
         if len(log):
             m = log.summary()
             stats.update({
@@ -389,6 +427,8 @@ class Trainer:
                 loss, terms = self._loss_fn(self.net, d, h0[idx])
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
+                if self.collective is not None:
+                    self.collective.average_gradients(self.net.parameters())
                 grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)  # before clipping
                 self.opt.step()
                 for k, v in terms.items():
@@ -417,25 +457,24 @@ class Trainer:
 
         for s in previous:
             signal.signal(s, request_stop)
-        bar = tqdm(total=self.num_updates * self.batch_steps, initial=self.global_step, unit="step", disable=not progress, dynamic_ncols=True)
-        progress_file = ProgressWriter(self.run_dir)
+        lead = self.rank == 0  # the process that writes the run folder
+        bar = tqdm(total=self.num_updates * self.batch_steps, initial=self.global_step, unit="step", disable=not (progress and lead), dynamic_ncols=True)
+        progress_file = ProgressWriter(self.run_dir) if lead else None
         last: dict[str, float] = {}
         failed = False
         try:
             while self.update < self.num_updates and not self.stop_requested:
-                t0 = time.perf_counter()
-                rollout = self.collect()
-                stats = {**rollout.stats, **self.learn(rollout)}
-                dt = time.perf_counter() - t0
-                self.wall_time += dt
-                stats["charts/SPS"] = self.batch_steps / dt
+                pause = stop_at is not None and self.update + 1 >= stop_at
+                stats, save = self.run_update(save=pause)
+                if not stats:  # rank 0 closed the run
+                    break
                 last = {**last, **stats}
                 if self.recorder is not None:
                     if self.update % cfg.log_every == 0:
                         self.recorder.log_scalars(self.global_step, stats)
                     if self.update % cfg.eval_every == 0:
                         self.record_evaluation()
-                if stop_at is not None and self.update >= stop_at:
+                if pause:
                     self.stop_requested = True
                 bar.update(self.batch_steps)
                 bar.set_postfix(
@@ -443,28 +482,68 @@ class Trainer:
                     success=f"{last.get('charts/success_rate', float('nan')):.2f}",
                     collision=f"{last.get('charts/collision_rate', float('nan')):.2f}",
                 )
-                if self.update % cfg.checkpoint_every == 0 or self.update == self.num_updates or self.stop_requested:
+                if save:
                     self.save()
                     if self.recorder is not None:
                         self.recorder.flush()  # merges this session's part into train.rrd
-                progress_file.add_update(stats, self.batch_steps, dt)
-                self._write_progress(progress_file, "running")
+                if lead and cfg.snapshot_every is not None and self.update % cfg.snapshot_every == 0:
+                    self.save_snapshot()
+                if progress_file is not None:
+                    progress_file.add_update(stats, self.batch_steps, self.batch_steps / stats["charts/SPS"])
+                    self._write_progress(progress_file, "running")
         except BaseException as e:
             failed = True
             stopped = isinstance(e, KeyboardInterrupt)
             with contextlib.suppress(Exception):  # the first error is the one to report
-                self._write_progress(progress_file, "stopped" if stopped else "failed")
+                if progress_file is not None:
+                    self._write_progress(progress_file, "stopped" if stopped else "failed")
             raise
         finally:
             bar.close()
+            if failed and self.workers is not None:
+                self.workers.close(timeout=0.0)  # they wait on this process, which will not come back
+                self.workers = None
             for s, h in previous.items():
                 signal.signal(s, h)
             if self.recorder is not None:
                 # After a failure (a full disk fails the recording too) the first error is the one to report.
                 with contextlib.suppress(Exception) if failed else contextlib.nullcontext():
                     self.recorder.flush()
-        self._write_progress(progress_file, "finished" if self.update >= self.num_updates else "stopped")
+        if progress_file is not None:
+            self._write_progress(progress_file, "finished" if self.update >= self.num_updates else "stopped")
         return last
+
+    def run_update(self, save: bool = False) -> tuple[dict[str, float], bool]:
+        """One rollout and its PPO update: the statistics (over all processes) and whether a
+        checkpoint is due now (every ``checkpoint_every`` updates, at the end of the budget, on a
+        stop, or when ``save`` asks for one). With workers, the processes agree on stopping and
+        saving here, since a signal may reach only one of them."""
+        cfg, c = self.cfg, self.collective
+        if c is not None:
+            # Start together: a worker waits here, not in a half-done update, while rank 0 is busy
+            # elsewhere (between two calls of a benchmark, say), and learns here that rank 0 closed.
+            (closed,) = c.agree(False)
+            if closed:
+                self.stop_requested = True
+                return {}, False
+        t0 = time.perf_counter()
+        rollout = self.collect()
+        t1 = time.perf_counter()
+        stats = {**rollout.stats, **self.learn(rollout)}
+        t2 = time.perf_counter()
+        self.time_rollout += t1 - t0
+        self.time_update += t2 - t1
+        self.wall_time += t2 - t0
+        stats["charts/SPS"] = self.batch_steps / (t2 - t0)
+        save = save or self.stop_requested or self.update % cfg.checkpoint_every == 0 or self.update == self.num_updates
+        if c is not None:
+            self.stop_requested, save = c.agree(self.stop_requested, save)
+            self.stop_requested_by_all = self.stop_requested
+            save = save or self.stop_requested
+            everyone = c.gather("stats", stats)
+            if everyone is not None:
+                stats = merge_stats(everyone)
+        return stats, save
 
     def _write_progress(self, writer: ProgressWriter, status: Status) -> None:
         writer.write(status, self.global_step, self.num_updates * self.batch_steps, self.update, self.num_updates, self.saved_step)
@@ -499,28 +578,48 @@ class Trainer:
         }
         if full:
             p["optimizer"] = self.opt.state_dict()
-            p["env"] = self.env.state_dict()
-            p["rng"] = {
-                "shuffle": self.shuffle_rng.bit_generator.state,
-                "sample": self.sample_gen.get_state(),
-                "torch": torch.get_rng_state(),
-            }
-            p["carry"] = {
-                "obs": {f.name: getattr(self.obs, f.name) for f in fields(Observation)},
-                "hidden": self.hidden.cpu(),
-                "next_start": self.next_start.cpu(),
-                "ep_return": self.ep_return,
-            }
+            p.update(self.process_state())
         return p
+
+    def process_state(self) -> dict[str, Any]:
+        """What is this process's own in a training state: its environments, RNGs and carry."""
+        return {
+            "env": self.env.state_dict(),
+            "rng": {"shuffle": self.shuffle_rng.bit_generator.state, "sample": self.sample_gen.get_state(), "torch": torch.get_rng_state()},
+            "carry": {
+                "obs": {f.name: getattr(self.obs, f.name) for f in fields(Observation)},
+                "hidden": self.hidden.cpu(), "next_start": self.next_start.cpu(), "ep_return": self.ep_return,
+            },
+        }  # fmt: skip
 
     def save(self) -> Path:
         """Write the training checkpoint, then the policy export beside it (``policy.pt``: what
         the sandbox's ``run:NAME`` reloads while the run goes on); CheckpointWriteError leaves
-        the previous files in place."""
+        the previous files in place. With workers every process calls it at once: the workers
+        send their states (and a fingerprint of their weights, which must equal rank 0's) and
+        rank 0 writes them all into the one checkpoint."""
         path = self.run_dir / TRAINING_FILE
-        save_checkpoint(path, self.payload(full=True))
+        if self.collective is not None:
+            mine = {**self.process_state(), "weights": weights_digest(self.net.parameters())}
+            everyone = self.collective.gather("state", mine)
+            self.saved_step = self.global_step
+            if everyone is None:
+                return path
+            for r, other in enumerate(everyone[1:], start=1):
+                if other.pop("weights") != mine["weights"]:
+                    raise RuntimeError(f"training worker {r}'s weights differ from rank 0's at update {self.update}")
+            save_checkpoint(path, self.payload(full=True) | {"workers": everyone[1:]})
+        else:
+            save_checkpoint(path, self.payload(full=True))
         self.saved_step = self.global_step
         self.export_policy(self.run_dir / POLICY_FILE)
+        return path
+
+    def save_snapshot(self) -> Path:
+        """Keep the policy as it is now in ``snapshots/`` with the seconds since this trainer was
+        made (``elapsed_s``: start-up, rollouts, updates, checkpoints and recording included)."""
+        path = self.run_dir / SNAPSHOT_FOLDER / f"policy_{self.global_step:010d}.pt"
+        save_checkpoint(path, self.payload(full=False) | {"elapsed_s": time.perf_counter() - self.created_at})
         return path
 
     def export_policy(self, path: Path) -> Path:
@@ -534,6 +633,8 @@ class Trainer:
         prog = data["progress"]
         self.global_step, self.update, self.wall_time = prog["global_step"], prog["update"], prog.get("wall_time", 0.0)
         self.saved_step = self.global_step
+        if self.rank > 0:
+            data = data["workers"][self.rank - 1]
         rng = data["rng"]
         self.env.load_state_dict(data["env"])
         self.shuffle_rng.bit_generator.state = rng["shuffle"]
@@ -555,7 +656,7 @@ class Trainer:
         cfg = resume_config(TrainConfig.model_validate(data["train_config"]), changes or {})
         scenario = Scenario.model_validate(data["scenario"])
         net_config = HamronNetConfig.model_validate(data["net_config"])
-        trainer = cls(cfg, run_dir, scenario=scenario, net_config=net_config, recorder=recorder)
+        trainer = cls(cfg, run_dir, scenario=scenario, net_config=net_config, recorder=recorder, resume=True)
         trainer.restore(data)
         return trainer
 
