@@ -118,8 +118,9 @@ class Collective:
         """Replace every parameter's gradient by its mean over the ranks (one all-reduce)."""
         grads = [p.grad for p in params if p.grad is not None]
         flat = torch.cat([g.reshape(-1) for g in grads])
-        wait(self.group.allreduce([flat]))
-        flat /= self.world
+        host = flat.cpu()  # Gloo reduces in host memory (a copy only for a GPU's gradients)
+        wait(self.group.allreduce([host]))
+        flat.copy_(host).div_(self.world)
         offset = 0
         for g in grads:
             g.copy_(flat[offset : offset + g.numel()].view_as(g))
