@@ -1,5 +1,5 @@
-"""Small geometry helpers for the scene: unit meshes, yaw quaternions, robot-frame transforms and
-the ground intersection of a click ray. Pure numpy, no viser."""
+"""Small geometry helpers for the scene: unit meshes, yaw quaternions, robot-frame transforms, FoV
+wedge outlines and the ground intersection of a click ray. Pure numpy, no viser."""
 
 from __future__ import annotations
 
@@ -70,3 +70,15 @@ def ground_point(ray_origin, ray_direction) -> tuple[float, float] | None:
     p = o + t * d
     return float(p[0]), float(p[1])
 
+
+def wedge_outline(fov: float, radius: float, arcs: int, z: float) -> np.ndarray:
+    """Outline of a field-of-view wedge in the robot's frame (apex at the origin, centred on +X):
+    ``arcs`` arc segments, then the two edges, as segments [arcs + 2, 2, 3] float32 at height ``z``.
+    A full circle draws the two edges onto the heading."""
+    ang = np.linspace(-fov / 2, fov / 2, arcs + 1)
+    arc = radius * np.stack([np.cos(ang), np.sin(ang)], -1)  # [arcs+1, 2]
+    seg = np.zeros((arcs + 2, 2, 3), np.float32)
+    seg[:arcs, 0, :2], seg[:arcs, 1, :2] = arc[:-1], arc[1:]
+    seg[arcs, 1, :2], seg[arcs + 1, 1, :2] = arc[0], arc[-1]
+    seg[..., 2] = z
+    return seg

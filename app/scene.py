@@ -5,9 +5,20 @@ changes (another scenario, a different number of entities) and otherwise only as
 to the existing handles (``handle.batched_positions = ...``, ``handle.points = ...``) inside one
 ``server.atomic()`` block, so a client receives each frame whole. Bodies are instanced meshes
 (``add_batched_meshes_simple``): one node for all humans, one for all robots, one for all
-obstacles, one for all attention edges. Counts of the overlay nodes stay fixed within a layout
-and an overlay mode; slots with nothing to draw (an unseen node, a finished robot) are collapsed
-below the ground (zero-length segments, zero-scale instances).
+obstacles, one for all attention edges. Slots with nothing to draw (an unseen node, a finished
+robot) are collapsed below the ground (zero-length segments, zero-scale instances).
+
+What a browser receives per tick is kept small (docs/performance.md, "The scene in the browser"):
+viser sends a whole array whenever any element of it changes, so arrays are laid out to change
+as little as possible. Overlays are drawn only for the robots shown (the selected one unless
+"all robots"); trails live in a ring of one node per time slot, so a tick rewrites one slot;
+the FoV wedges are fixed outlines under a frame that follows the robot; predictions hold only
+the nodes the robot sees. Hidden slots hold one canonical value, so they never change.
+
+Under software WebGL (headless chromium, SwiftShader) a frame's cost is mostly per pixel: the
+scene uses no environment map and no shadow maps (nothing here casts a shadow), lights the
+bodies with an ambient light and the default directional ones, and shades them with a toon
+material rather than the physically based one.
 
 Colours follow the paper's Fig. 2: humans blue, the selected robot orange and, seen from it, the
 other robots pink; a finished robot is drawn faded where it finished, green if it arrived, red if
@@ -49,7 +60,7 @@ from hamron.sim.detection import node_positions
 from hamron.sim.metrics import COLLISIONS
 from hamron.sim.state import RUNNING, SUCCESS
 
-from .geometry import robot_to_world, unit_box, unit_cylinder, yaw_wxyz
+from .geometry import robot_to_world, unit_box, unit_cylinder, wedge_outline, yaw_wxyz
 from .sandbox import TRAIL_LENGTH, WorldSnapshot
 
 CAMERA_FOV = math.radians(30.0)  # vertical field of view of the default camera
@@ -63,6 +74,9 @@ Z_PRED = 0.06
 EDGE_MIN_WIDTH, EDGE_MAX_WIDTH = 0.03, 0.14
 DROPPED_WIDTH, DROPPED_OPACITY = 0.015, 0.35
 FADED = 0.35
+MATERIAL = "toon3"  # cheaper per pixel than "standard" under software WebGL
+AMBIENT = 1.2  # stands in for the environment map's fill light
+FOV1_ARCS, FOV2_ARCS = 46, 72  # arc segments of the two wedge outlines
 
 
 @dataclass(frozen=True)
@@ -98,9 +112,14 @@ class SceneView:
         self.last: WorldSnapshot | None = None
         # Frames come from the sandbox (under its lock), overlay changes from the GUI's threads.
         self.lock = threading.RLock()
-        self._lidar_mode = self._fov_mode = self._pred_mode = None
+        self._lidar_mode = self._fov_mode = self._pred_mode = self._edge_mode = None
         self.scene.set_up_direction("+z")
         self.scene.world_axes.visible = False
+        # Per-pixel costs under software WebGL: image-based lighting and the cascaded shadow
+        # maps took most of a frame and drew nothing we need (no node casts a shadow).
+        self.scene.configure_environment_map(None)
+        self.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.scene.add_light_ambient("/lights/ambient", intensity=AMBIENT)
 
     # ------------------------------------------------------------------- build
     def _batched(self, name: str, mesh, n: int, color, **kw):
@@ -111,7 +130,8 @@ class SceneView:
         return self.scene.add_batched_meshes_simple(
             name, v, f, batched_wxyzs=np.tile([1.0, 0, 0, 0], (m, 1)).astype(np.float32),
             batched_positions=pos, batched_scales=np.full((m, 3), 0.0 if n == 0 else 1.0, np.float32),
-            batched_colors=np.tile(np.asarray(color, np.uint8), (m, 1)), lod="off", **({"cast_shadow": False, "receive_shadow": False} | kw),
+            batched_colors=np.tile(np.asarray(color, np.uint8), (m, 1)), lod="off",
+            **({"cast_shadow": False, "receive_shadow": False, "material": MATERIAL} | kw),
         )  # fmt: skip
 
     def _segments(self, name: str, n: int, color, thickness: float, **kw):
@@ -134,29 +154,28 @@ class SceneView:
         """Make the nodes fit the world's counts; nodes whose counts did not change are kept."""
         sc = s.scenario
         R, H, O, W = len(s.robot_pos), len(s.human_pos), len(s.obstacles), len(s.walls)
-        N = s.mask.shape[1]
         A, L = sc.arena_size, TRAIL_LENGTH
         add = self.scene
         self._ensure("ground", A, lambda: add.add_box(
             "/world/ground", color=GROUND, dimensions=(A, A, 0.02), position=(0.0, 0.0, -0.011),
-            cast_shadow=False, receive_shadow=False))  # fmt: skip
+            material=MATERIAL, cast_shadow=False, receive_shadow=False))  # fmt: skip
         self._ensure("grid", A, lambda: add.add_line_segments(
             "/world/grid", _grid(A), GRID, thickness=1.0, thickness_units="screen"))  # fmt: skip
         self._ensure("walls", W, lambda: self._batched("/world/walls", self.box, W, WALL))
         self._ensure("obstacles", O, lambda: self._batched("/world/obstacles", self.cyl, O, OBSTACLE))
         self._ensure("humans", H, lambda: self._batched("/world/humans", self.cyl, H, HUMAN, opacity=1.0))
-        self._ensure("human_goals", H, lambda: self._batched("/world/human_goals", self.cyl, H, HUMAN, opacity=1.0))
+        # Goal discs: one opacity for the batch (the material's), cheaper to draw than per instance.
+        self._ensure("human_goals", H, lambda: self._batched("/world/human_goals", self.cyl, H, HUMAN, opacity=0.4))
         self._ensure("robots", R, lambda: self._batched("/world/robots", self.cyl, R, ROBOT, opacity=1.0))
-        self._ensure("robot_goals", R, lambda: self._batched("/world/robot_goals", self.cyl, R, ROBOT, opacity=1.0))
+        self._ensure("robot_goals", R, lambda: self._batched("/world/robot_goals", self.cyl, R, ROBOT, opacity=0.55))
         self._ensure("goal_poles", R, lambda: self._batched("/world/goal_poles", self.cyl, R, ROBOT))
         self._ensure("heading", R, lambda: self._segments("/world/robot_heading", R, HEADING, 3.0))
         self._ensure("goal_lines", R, lambda: self._segments("/world/goal_lines", R, ROBOT, 1.0))
         self._ensure("labels", R, lambda: [
             add.add_label(f"/world/labels/r{i}", f"R{i}", position=(0, 0, HIDDEN_Z), font_screen_scale=0.8)
             for i in range(R)])  # fmt: skip
-        self._ensure("trails", (R, H), lambda: self._segments("/overlay/trails", (L - 1) * (R + H), ROBOT_TRAIL, 2.0))
-        self._ensure("edges", (R, N), lambda: self._batched(
-            "/overlay/attention", self.box, R * (N - 1), EDGE_DROPPED, opacity=1.0))  # fmt: skip
+        self._ensure("trails", (R, H), lambda: [
+            self._segments(f"/overlay/trails/{k}", R + H, ROBOT_TRAIL, 2.0) for k in range(L - 1)])  # fmt: skip
         if self.sig.get("camera") != A:
             # Top-down camera that fits the arena, orbit allowed; a narrow field of view keeps
             # the perspective close to a plan view.
@@ -227,7 +246,6 @@ class SceneView:
             r = 0.5 * s.human_radius if ov.goals else np.zeros(H)
             self._set(h["human_goals"], "batched_positions", g)
             self._set(h["human_goals"], "batched_scales", np.stack([r, r, np.full(H, 0.01)], 1).astype(np.float32))
-            self._set(h["human_goals"], "batched_opacities", np.full(H, 0.4, np.float32))
         # Robots: colour by status and by the selected robot's point of view.
         cols = np.tile(np.asarray(OTHER_ROBOT, np.uint8), (R, 1))
         cols[s.selected] = ROBOT
@@ -248,7 +266,6 @@ class SceneView:
         self._set(h["robot_goals"], "batched_positions", np.concatenate([s.robot_goal, gz], 1).astype(np.float32))
         self._set(h["robot_goals"], "batched_scales", np.stack([gr, gr, np.full(R, 0.01)], 1).astype(np.float32))
         self._set(h["robot_goals"], "batched_colors", gcol)
-        self._set(h["robot_goals"], "batched_opacities", np.full(R, 0.55, np.float32))
         pr = np.full(R, 0.04 if ov.goals else 0.0)
         self._set(h["goal_poles"], "batched_positions", np.concatenate([s.robot_goal, np.zeros((R, 1))], 1).astype(np.float32))
         self._set(h["goal_poles"], "batched_scales", np.stack([pr, pr, np.full(R, 0.8)], 1).astype(np.float32))
@@ -307,120 +324,143 @@ class SceneView:
         self._set(e, "colors", np.broadcast_to(cols, seg.shape).astype(np.uint8))
 
     def _fov(self, s: WorldSnapshot) -> None:
+        """The FoV1 wedge and FoV2 range of each robot shown: fixed outlines in the robot's frame
+        under a frame node that follows the robot, so a tick sends two small pose messages per
+        robot instead of the outlines."""
         ov = self.overlays
         show = self.shown(s)
-        A1, A2 = 46, 72
-        mode = (ov.fov1, ov.fov2, len(show))
+        mode = (ov.fov1, ov.fov2, len(show), s.lidar_fov, s.lidar_range, s.detection_fov, s.detection_range)
         if mode != self._fov_mode:
-            for k in ("fov1", "fov2"):
-                if k in self.h:
-                    self.h.pop(k).remove()
-            if ov.fov1:
-                self.h["fov1"] = self._segments("/overlay/fov1", len(show) * (A1 + 2), FOV1, 2.0)
-            if ov.fov2:
-                self.h["fov2"] = self._segments("/overlay/fov2", len(show) * (A2 + 2), FOV2, 1.5)
+            if "fov" in self.h:
+                for frame in self.h.pop("fov"):
+                    frame.remove()  # and its outlines
+            frames = []
+            if ov.fov1 or ov.fov2:
+                for k in range(len(show)):
+                    name = f"/overlay/fov/{k}"
+                    frames.append(self.scene.add_frame(name, show_axes=False))
+                    # Colours per vertex, as on every other line: a single colour would be
+                    # taken as sRGB and come out another shade.
+                    if ov.fov1:
+                        pts = wedge_outline(s.lidar_fov, s.lidar_range, FOV1_ARCS, 0.02)
+                        self.scene.add_line_segments(f"{name}/fov1", pts, _tile(FOV1, pts), thickness=2.0, thickness_units="screen")
+                    if ov.fov2:
+                        pts = wedge_outline(s.detection_fov, s.detection_range, FOV2_ARCS, 0.02)
+                        self.scene.add_line_segments(f"{name}/fov2", pts, _tile(FOV2, pts), thickness=1.5, thickness_units="screen")
+            self.h["fov"] = frames
             self._fov_mode = mode
-        for key, on, fov, rng, arcs in (("fov1", ov.fov1, s.lidar_fov, s.lidar_range, A1), ("fov2", ov.fov2, s.detection_fov, s.detection_range, A2)):
-            if on:
-                self.h[key].points = _wedges(s.robot_pos[show], s.robot_yaw[show], s.robot_active[show], fov, rng, arcs)
+        wxyz = yaw_wxyz(s.robot_yaw[show])
+        for k, frame in enumerate(self.h["fov"]):
+            i = show[k]
+            frame.visible = bool(s.robot_active[i])
+            frame.position = (float(s.robot_pos[i, 0]), float(s.robot_pos[i, 1]), 0.0)
+            frame.wxyz = wxyz[k]
 
     def _predictions(self, s: WorldSnapshot) -> None:
+        """Each seen node's predicted trajectory, fading along the horizon. The node holds the
+        seen nodes only (in node order, robot by robot), so its size follows what is seen."""
         ov = self.overlays
         show = self.shown(s)
         N, T = s.mask.shape[1], s.trajectories.shape[2]
-        n = len(show) * (N - 1) * (T - 1)
         if (ov.predictions, len(show), N, T) != self._pred_mode:
             if "pred" in self.h:
                 self.h.pop("pred").remove()
             if ov.predictions:
-                self.h["pred"] = self._segments("/overlay/predictions", n, HUMAN, 2.0)
+                self.h["pred"] = self._segments("/overlay/predictions", T - 1, HUMAN, 2.0)
             self._pred_mode = (ov.predictions, len(show), N, T)
         if not ov.predictions:
             return
-        traj = robot_to_world(s.trajectories[show][:, 1:].astype(np.float64), s.robot_pos[show], s.robot_yaw[show])  # [S, N-1, T, 2]
-        seg = np.empty((len(show), N - 1, T - 1, 2, 3), np.float32)
-        seg[..., 0, :2], seg[..., 1, :2] = traj[:, :, :-1], traj[:, :, 1:]
-        vis = s.mask[show][:, 1:]  # [S, N-1]
-        seg[..., 2] = np.where(vis, Z_PRED, HIDDEN_Z)[:, :, None, None]
-        kind = s.node_kind[show][:, 1:]
-        col = np.where((kind == 2)[..., None], np.asarray(HUMAN, np.uint8), np.asarray(OTHER_ROBOT, np.uint8))  # [S, N-1, 3]
+        vis = s.mask[show][:, 1:] & s.robot_active[show][:, None]  # [S, N-1]
+        if vis.any():
+            traj = robot_to_world(s.trajectories[show][:, 1:].astype(np.float64), s.robot_pos[show], s.robot_yaw[show])
+            traj = traj[vis]  # [V, T, 2]
+            seg = np.empty((len(traj), T - 1, 2, 3), np.float32)
+            seg[..., 0, :2], seg[..., 1, :2] = traj[:, :-1], traj[:, 1:]
+            seg[..., 2] = Z_PRED
+            kind = s.node_kind[show][:, 1:][vis]  # [V]
+        else:  # one collapsed trajectory, the same every time
+            seg = np.zeros((1, T - 1, 2, 3), np.float32)
+            seg[..., 2] = HIDDEN_Z
+            kind = np.full(1, 2)
+        col = np.where((kind == 2)[:, None], np.asarray(HUMAN, np.uint8), np.asarray(OTHER_ROBOT, np.uint8))  # [V, 3]
         # Fade along the horizon: near steps strong, far steps light.
-        fade = np.linspace(0.0, 0.6, T - 1)[None, None, :, None]
-        c = (col[:, :, None, :] * (1 - fade) + 255 * fade).astype(np.uint8)  # [S, N-1, T-1, 3]
+        fade = np.linspace(0.0, 0.6, T - 1)[None, :, None]
+        c = (col[:, None, :] * (1 - fade) + 255 * fade).astype(np.uint8)  # [V, T-1, 3]
         e = self.h["pred"]
-        e.points = seg.reshape(-1, 2, 3)
+        self._set(e, "points", seg.reshape(-1, 2, 3))
         self._set(e, "colors", np.repeat(c.reshape(-1, 1, 3), 2, 1))
 
     def _attention(self, s: WorldSnapshot) -> None:
-        """Edges from each robot to the nodes its interaction filter keeps (width and colour by
-        attention weight); dropped ones faint or hidden. Instance ``i * (N - 1) + (n - 1)`` is
-        robot i's node n."""
-        ov, e = self.overlays, self.h["edges"]
+        """Edges from each robot shown to the nodes its interaction filter keeps (width and
+        colour by attention weight); dropped ones faint or hidden. Instance ``k * (N - 1) + (n - 1)``
+        is the k-th robot shown's node n (with "all robots", robot k's)."""
+        ov = self.overlays
         R, N = s.mask.shape
-        show = np.zeros(R, bool)
-        show[self.shown(s)] = True
-        kind, index = s.node_kind[:, 1:], s.node_index[:, 1:]  # [R, N-1]
-        target = node_positions(kind, index, s.robot_pos, s.human_pos)  # [R, N-1, 2] where each edge ends
-        a = np.broadcast_to(s.robot_pos[:, None, :], target.shape)
-        visible = s.mask[:, 1:] & s.learned[:, None] & show[:, None] & s.robot_active[:, None] & ov.attention
-        keep = np.nan_to_num(s.keep[:, 1:]) > 0.5
+        show = self.shown(s)
+        S = len(show)
+        if (S, N) != self._edge_mode:
+            if "edges" in self.h:
+                self.h.pop("edges").remove()
+            self.h["edges"] = self._batched("/overlay/attention", self.box, S * (N - 1), EDGE_DROPPED, opacity=1.0)
+            self._edge_mode = (S, N)
+        e = self.h["edges"]
+        kind, index = s.node_kind[show, 1:], s.node_index[show, 1:]  # [S, N-1]
+        target = node_positions(kind, index, s.robot_pos, s.human_pos)  # [S, N-1, 2] where each edge ends
+        a = np.broadcast_to(s.robot_pos[show][:, None, :], target.shape)
+        visible = s.mask[show, 1:] & s.learned[show, None] & s.robot_active[show, None] & ov.attention
+        keep = np.nan_to_num(s.keep[show, 1:]) > 0.5
         kept = visible & keep
         dropped = visible & ~keep
-        att = np.nan_to_num(s.attention[:, 1:])
+        att = np.nan_to_num(s.attention[show, 1:])
         top = np.max(np.where(kept, att, 0.0), axis=1, keepdims=True, initial=0.0)
-        w = np.where(kept, att / np.maximum(top, 1e-9), 0.0)  # [R, N-1] in [0, 1]
+        w = np.where(kept, att / np.maximum(top, 1e-9), 0.0)  # [S, N-1] in [0, 1]
         d = target - a
         length = np.linalg.norm(d, axis=-1)
         width = np.where(kept, EDGE_MIN_WIDTH + (EDGE_MAX_WIDTH - EDGE_MIN_WIDTH) * w, DROPPED_WIDTH)
         on = kept | (dropped & (not ov.hide_dropped))
-        pos = np.concatenate([(a + target) / 2, np.full((R, N - 1, 1), Z_EDGE)], -1)
+        pos = np.concatenate([(a + target) / 2, np.full((S, N - 1, 1), Z_EDGE)], -1)
         pos[~on] = (0.0, 0.0, HIDDEN_Z)
         scale = np.stack([length, width, np.full_like(length, 0.02)], -1)
         scale[~on] = 0.0
+        wxyz = yaw_wxyz(np.arctan2(d[..., 1], d[..., 0]))
+        wxyz[~on] = (1.0, 0.0, 0.0, 0.0)  # hidden edges keep one rotation: nothing to send
         col = edge_color(w)
         col[~kept] = EDGE_DROPPED
         opac = np.where(kept, 1.0, np.where(on, DROPPED_OPACITY, 0.0))
         self._set(e, "batched_positions", pos.reshape(-1, 3).astype(np.float32))
-        self._set(e, "batched_wxyzs", yaw_wxyz(np.arctan2(d[..., 1], d[..., 0]).reshape(-1)))
+        self._set(e, "batched_wxyzs", wxyz.reshape(-1, 4))
         self._set(e, "batched_scales", scale.reshape(-1, 3).astype(np.float32))
         self._set(e, "batched_colors", col.reshape(-1, 3).astype(np.uint8))
         self._set(e, "batched_opacities", opac.reshape(-1).astype(np.float32))
 
     def _trails(self, s: WorldSnapshot) -> None:
-        e = self.h["trails"]
+        """The last TRAIL_LENGTH positions of every body, as a ring of TRAIL_LENGTH - 1 nodes: the
+        segment that ends at step t lives in node ``t % (TRAIL_LENGTH - 1)``, so a tick rewrites
+        one node (the newest segment over the one that just aged out); within a node, robots
+        first, then humans."""
         R, H = len(s.robot_pos), len(s.human_pos)
-        L = TRAIL_LENGTH
-        cap = (L - 1) * (R + H)
-        seg = np.zeros((cap, 2, 3), np.float32)
+        ring = TRAIL_LENGTH - 1
+        seg = np.zeros((ring, R + H, 2, 3), np.float32)
         seg[..., 2] = HIDDEN_Z
-        cols = np.empty((cap, 2, 3), np.uint8)
-        cols[: (L - 1) * R] = ROBOT_TRAIL
-        cols[(L - 1) * R :] = HUMAN_TRAIL
         if self.overlays.trails and len(s.robot_trail) > 1:
-            tr = np.concatenate([s.robot_trail, s.human_trail], 1)  # [l, R+H, 2]
+            tr = np.concatenate([s.robot_trail, s.human_trail], 1)  # [l, R+H, 2] oldest first, the newest at step t
             k = len(tr) - 1
-            body = np.arange(R + H)
-            slots = (body[None, :] * (L - 1) + np.arange(k)[:, None]).reshape(-1)
-            a, b = tr[:-1].reshape(-1, 2), tr[1:].reshape(-1, 2)
-            seg[slots, 0, :2], seg[slots, 1, :2] = a, b
-            moved = np.linalg.norm(b - a, axis=1) < 2.0  # a jump is a respawn: no trail
-            seg[slots, :, 2] = np.where(moved, Z_TRAIL, HIDDEN_Z)[:, None]
-        e.points = seg
-        self._set(e, "colors", cols)
+            slots = (s.t - k + 1 + np.arange(k)) % ring  # segment j ends at step t - k + 1 + j
+            a, b = tr[:-1], tr[1:]  # [k, R+H, 2]
+            moved = np.linalg.norm(b - a, axis=-1) < 2.0  # a jump is a respawn: no trail
+            seg[slots, :, 0, :2] = np.where(moved[..., None], a, 0.0)
+            seg[slots, :, 1, :2] = np.where(moved[..., None], b, 0.0)
+            seg[slots, :, :, 2] = np.where(moved, Z_TRAIL, HIDDEN_Z)[..., None]
+        cols = np.empty((R + H, 2, 3), np.uint8)
+        cols[:R], cols[R:] = ROBOT_TRAIL, HUMAN_TRAIL
+        for e, points in zip(self.h["trails"], seg, strict=True):
+            self._set(e, "points", points)
+            self._set(e, "colors", cols)
 
 
-def _wedges(pos: np.ndarray, yaw: np.ndarray, active: np.ndarray, fov: float, radius: float, arcs: int) -> np.ndarray:
-    """Outline of a field-of-view wedge (2 edges + ``arcs`` arc segments) for each robot: [S * (arcs + 2), 2, 3].
-    A full circle draws the two edges collapsed onto the heading."""
-    S = len(pos)
-    ang = yaw[:, None] + np.linspace(-fov / 2, fov / 2, arcs + 1)[None, :]  # [S, arcs+1]
-    arc = pos[:, None, :] + radius * np.stack([np.cos(ang), np.sin(ang)], -1)  # [S, arcs+1, 2]
-    seg = np.empty((S, arcs + 2, 2, 3), np.float32)
-    seg[:, :arcs, 0, :2], seg[:, :arcs, 1, :2] = arc[:, :-1], arc[:, 1:]
-    seg[:, arcs, 0, :2], seg[:, arcs, 1, :2] = pos, arc[:, 0]
-    seg[:, arcs + 1, 0, :2], seg[:, arcs + 1, 1, :2] = pos, arc[:, -1]
-    seg[..., 2] = np.where(active, 0.02, HIDDEN_Z)[:, None, None]
-    return seg.reshape(-1, 2, 3)
+def _tile(color, points: np.ndarray) -> np.ndarray:
+    """One colour for every vertex of ``points [M, 2, 3]``: [M, 2, 3] uint8."""
+    return np.broadcast_to(np.asarray(color, np.uint8), points.shape).copy()
 
 
 def _grid(size: float, cell: float = 1.0) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Sandbox throughput: ticks per second of simulate + policy + draw, and click-to-scene latency.
+"""Sandbox throughput: ticks per second of simulate + policy + draw, what the browser gets of it,
+and click-to-scene latency.
 
 A scene of 10 robots, 30 circle-crossing humans and 15 obstacles (radii 0.2-0.6 m, so that the
 12 m arena can still be drawn at random), every overlay on and for every robot (LiDAR rays,
@@ -11,7 +12,16 @@ update. Targets: >= 20 ticks/s, click to scene < 100 ms.
 Policies: ORCA, and HAMRON (the shipped checkpoint if there is one, else an untrained network of
 the default size: the same compute). Prints the figures and the machine's load.
 
-Run: ``python bench/sandbox_bench.py [--seconds 10] [--client browser|none]``.
+The browser at real time (first, with a browser client): HAMRON playing paced at real time (the
+tick thread's ``dt / speed`` at speed 1), every overlay of the selected robot on (the default
+"selected robot only"; when it finishes, the bench follows the first robot still running). Two
+lines: ``browser frames/s: N`` (requestAnimationFrame callbacks the page ran per second: the
+viewer renders on demand, and each tick asks for frames, so this is how fast it draws) and
+``bytes/tick: N`` (websocket payload bytes the page received, counted by Playwright on the
+browser's side, over the ticks served meanwhile); ``--breakdown`` adds what those bytes were.
+
+Run: ``python bench/sandbox_bench.py [--seconds 10] [--realtime-seconds 15] [--client browser|none]
+[--breakdown] [--realtime-only] [--fixed-dpr 1]``.
 """
 
 from __future__ import annotations
@@ -74,6 +84,84 @@ def untrained_catalog(sc: Scenario) -> Catalog:
     return Catalog(folder)
 
 
+def browser_at_real_time(sb, scene, page, received: list[bytes], policy: str, seconds: float, warmup: float = 8.0):
+    """Play ``policy`` paced at real time with every overlay of the selected robot on; returns
+    (browser frames/s, the websocket messages received meanwhile, ticks served)."""
+    scene.set_overlays(lidar=True, lidar_hits=False, fov1=True, fov2=True, predictions=True, attention=True,
+                       trails=True, goals=True, labels=True, all_robots=False)  # fmt: skip
+    sb.set_policy(None, policy)
+    sb.set_loop(True)
+    sb.play()
+    page.evaluate("() => { window.__frames = 0; const f = () => { window.__frames++; requestAnimationFrame(f); }; requestAnimationFrame(f); }")
+    period = sb.tick_interval()
+
+    def play(duration: float) -> int:
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < duration:
+            running = np.flatnonzero(sb.snapshot().robot_active)
+            if len(running) and sb.selected not in running:  # follow a robot still in the world
+                sb.select(int(running[0]))
+            sb.tick()
+            n += 1
+            time.sleep(max(0.0, t0 + n * period - time.perf_counter()))
+        return n
+
+    # Warm-up: the overlays' nodes are made and sent, and viser's adaptive resolution settles
+    # (it lowers the canvas to 0.75 of the page's pixels after a few seconds of consecutive
+    # frames below ~38 frames/s; frames more than 0.5 s apart never count as slow).
+    play(warmup)
+    # Playwright hands over the page's events only while one of its calls runs (not during
+    # time.sleep): wait through it, so that what arrived before the timed run is cleared.
+    page.wait_for_timeout(1000)
+    page.evaluate("() => { window.__frames = 0; }")
+    received.clear()
+    t0 = time.perf_counter()
+    ticks = play(seconds)
+    fps = page.evaluate("() => window.__frames") / (time.perf_counter() - t0)
+    page.wait_for_timeout(500)  # the last tick's message on its way
+    sb.pause()
+    return fps, list(received), ticks
+
+
+def print_breakdown(messages: list[bytes], ticks: int, top: int = 25) -> None:
+    """Bytes per tick of each kind of message, read from viser's wire format (16-byte header,
+    zstd-compressed msgpack, then the arrays' raw buffers; viser 1.1)."""
+    import collections
+
+    import msgspec
+    import zstandard
+
+    dz = zstandard.ZstdDecompressor()
+    size, count = collections.Counter(), collections.Counter()
+    framing = 0
+    for m in messages:
+        n_inner, n_zip = int.from_bytes(m[:8], "little"), int.from_bytes(m[8:16], "little")
+        inner = msgspec.msgpack.decode(dz.decompress(m[16 : 16 + n_zip], max_output_size=n_inner))
+        buffers = inner["binaryBufferLengths"]
+        framing += 16 + n_zip + (len(m) - 16 - n_zip - sum(buffers))  # headers, msgpack, padding
+        for msg in inner["messages"]:
+            props = msg.get("updates") if isinstance(msg.get("updates"), dict) else msg.get("props", {})
+            key = f"{msg['type']} {msg.get('name', '')} {','.join(sorted(props)) if isinstance(props, dict) else ''}"
+            size[key] += sum(_buffer_bytes(msg, buffers))
+            count[key] += 1
+    print(f"  {framing / ticks:8.0f} B/tick  msgpack (zstd), headers, padding")
+    for key, b in size.most_common(top):
+        print(f"  {b / ticks:8.0f} B/tick  {count[key] / ticks:5.2f} msg/tick  {key}")
+
+
+def _buffer_bytes(obj, buffers: list[int]):
+    """Sizes of the raw buffers a decoded message refers to (viser's binary placeholders)."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k == "__binary_index" and isinstance(v, int):
+                yield buffers[v]
+            else:
+                yield from _buffer_bytes(v, buffers)
+    elif isinstance(obj, (list, tuple)):
+        for v in obj:
+            yield from _buffer_bytes(v, buffers)
+
+
 def load() -> str:
     one, five, _ = os.getloadavg()
     return f"load average {one:.2f} (1 min), {five:.2f} (5 min) on {os.cpu_count()} CPUs"
@@ -84,6 +172,10 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="timed seconds per policy")
     ap.add_argument("--client", choices=("browser", "none"), default="browser" if CHROMIUM.exists() else "none")
     ap.add_argument("--clicks", type=int, default=20, help="clicks timed for the latency")
+    ap.add_argument("--realtime-seconds", type=float, default=15.0, help="timed seconds of the browser at real time")
+    ap.add_argument("--breakdown", action="store_true", help="print the bytes per tick of each kind of message")
+    ap.add_argument("--realtime-only", action="store_true", help="only the browser at real time (skip the throughput and clicks)")
+    ap.add_argument("--fixed-dpr", type=float, default=None, help="pin the viewer's resolution (viser's ?fixedDpr=; default: adaptive)")
     args = ap.parse_args()
     torch.set_num_threads(1)
 
@@ -116,13 +208,33 @@ def main() -> int:
             tempfile.mkdtemp(), executable_path=str(CHROMIUM), headless=True, args=ARGS, viewport={"width": 1280, "height": 800}
         )
         page = ctx.new_page()
-        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        received: list[bytes] = []  # every websocket message the page got, payload only
+        page.on("websocket", lambda ws: ws.on("framereceived", lambda m: received.append(m if isinstance(m, bytes) else m.encode())))
+        query = "" if args.fixed_dpr is None else f"?fixedDpr={args.fixed_dpr}"
+        page.goto(f"http://127.0.0.1:{server.get_port()}/{query}")
         page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=90_000)
         t0 = time.monotonic()
         while not server.get_clients() and time.monotonic() - t0 < 30:
             time.sleep(0.1)
         time.sleep(2.0)
         print(f"browser connected ({len(server.get_clients())} client)")
+        fps, per_tick, ticks = browser_at_real_time(sb, scene, page, received, best, args.realtime_seconds)
+        print(f"\nbrowser at real time ({1 / sb.tick_interval():.0f} ticks/s), hamron ({best}), every overlay of the selected robot: "
+              f"{ticks} ticks, {load()}")  # fmt: skip
+        w, h, cw = page.evaluate("() => { const c = [...document.querySelectorAll('canvas')].sort((a, b) => b.width * b.height - a.width * a.height)[0]; return [c.width, c.height, c.clientWidth]; }")
+        print(f"viewer canvas: {w} x {h} pixels ({w / cw:.2f} of its CSS size: viser's adaptive resolution)")
+        print(f"browser frames/s: {fps:.1f}")
+        print(f"bytes/tick: {sum(map(len, per_tick)) / ticks:.0f}")
+        if args.breakdown:
+            print_breakdown(per_tick, ticks)
+        if args.realtime_only:
+            ctx.close()
+            pw.stop()
+            server.stop()
+            print(f"after: {load()}")
+            return 0
+        scene.set_overlays(all_robots=True)
+        received.clear()
 
     rows, paced = [], []
     for label, spec in (("orca", "orca"), (f"hamron ({best})", best)):

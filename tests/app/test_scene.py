@@ -68,7 +68,7 @@ def test_scene_updates_in_place(make_client, small_dir):
     assert all(scene.h[k] is h for k, h in handles.items())
     np.testing.assert_allclose(scene.h["robots"].batched_positions[:, :2], sb.state.robot_pos[0], atol=1e-5)
     np.testing.assert_allclose(scene.h["humans"].batched_positions[:, :2], sb.state.human_pos[0], atol=1e-5)
-    trails = scene.h["trails"].points
+    trails = np.concatenate([h.points for h in scene.h["trails"]])  # the ring's nodes
     assert (trails[:, :, 2] > 0).sum() >= 2 * 5 * (sb.sim.R + sb.sim.H) - 2  # 5 segments per moving body
 
 
@@ -131,22 +131,23 @@ def test_predicted_trajectories_start_at_the_detected_entities(make_client, smal
     sb, scene = world(c)
     c.post("/api/sim/step", json={"steps": 2})
     sel = sb.selected
-    N, H = sb.sim.N, sb.sim.cfg.detection.horizon
-    seg = scene.h["pred"].points.reshape(N - 1, H, 2, 3)
+    H = sb.sim.cfg.detection.horizon
     mask = sb.obs.mask[0, sel]
     assert mask[1:].any()
+    seen = np.flatnonzero(mask[1:]) + 1
+    seg = scene.h["pred"].points.reshape(len(seen), H, 2, 3)  # the seen nodes only, in node order
     traj = node_trajectory(sb.obs.nodes[0, sel])  # [N, H+1, 2] robot frame
     st = sb.state
-    for n in np.flatnonzero(mask[1:]) + 1:
+    for row, n in enumerate(seen):
         k, j = sb.node_kind[sel, n], sb.node_index[sel, n]
         truth = st.human_pos[0, j] if k == 2 else st.robot_pos[0, j]
-        np.testing.assert_allclose(seg[n - 1, 0, 0, :2], truth, atol=1e-4)  # p0: where it is now
+        np.testing.assert_allclose(seg[row, 0, 0, :2], truth, atol=1e-4)  # p0: where it is now
         # Consecutive segments join, and each step is one dt of the estimated velocity.
-        np.testing.assert_allclose(seg[n - 1, 1:, 0], seg[n - 1, :-1, 1], atol=1e-5)
+        np.testing.assert_allclose(seg[row, 1:, 0], seg[row, :-1, 1], atol=1e-5)
         step = np.linalg.norm(traj[n, 1] - traj[n, 0])
-        np.testing.assert_allclose(np.linalg.norm(seg[n - 1, :, 1, :2] - seg[n - 1, :, 0, :2], axis=1), step, atol=1e-4)
-    hidden = ~mask[1:]
-    assert (seg[hidden][..., 2] < 0).all()
+        np.testing.assert_allclose(np.linalg.norm(seg[row, :, 1, :2] - seg[row, :, 0, :2], axis=1), step, atol=1e-4)
+    assert (seg[..., 2] > 0).all()
+    assert scene.h["pred"].colors.shape == seg.reshape(-1, 2, 3).shape
 
 
 def three_endings() -> Scenario:
