@@ -20,7 +20,7 @@ class TrainConfig(BaseModel):
     threads: int = Field(1, ge=1, description="Torch CPU threads (1 avoids slow small ops on a busy machine).")
     workers: int = Field(
         1, ge=1, le=64,
-        description="Data-parallel processes, each with num_envs / workers environments and its own threads; gradients are averaged (2 at 1 thread each: the fastest on 2 cores; docs/training.md, Speed).",
+        description="Data-parallel processes, each with num_envs / workers environments and its own threads; gradients are averaged (on 2 cores, 2 at 1 thread each ran at 0.87x of one process at 2 threads with compile both; docs/training.md, Speed).",
     )  # fmt: skip
 
     num_envs: int = Field(
@@ -32,9 +32,9 @@ class TrainConfig(BaseModel):
         True,
         description="Start each environment's first episode at a random step, so that the environments do not all reset together (every episode runs max_steps) and each rollout mixes all phases of an episode.",
     )
-    num_minibatches: int = Field(6, ge=1, description="Minibatches per epoch (6 x 2 epochs: as many gradient steps per sample as 4 x 3).")
+    num_minibatches: int = Field(12, ge=1, description="Minibatches per epoch (12 x 1 epoch: as many gradient steps per rollout as 6 x 2 and 4 x 3).")
     update_epochs: int = Field(
-        2, ge=1, description="Passes over each rollout (2 with 6 minibatches trains faster than 3 with 4, and about as well; 2 with 4 learned far slower; docs/training.md)."
+        1, ge=1, description="Passes over each rollout (1 with 12 minibatches: half the update's work of 2 x 6, and about as good a policy at 10M steps; 2 with 4 learned far slower; docs/training.md)."
     )
 
     learning_rate: float = Field(8e-4, gt=0, description="Adam learning rate (initial, when annealed).")

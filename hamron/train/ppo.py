@@ -285,7 +285,8 @@ class Trainer:
         self.hidden = self.net.initial_state(self.B, self.device)
         self.next_start = torch.ones(self.B, dtype=torch.bool, device=self.device)
         self.ep_return = np.zeros(self.B)
-        self.wall_time = 0.0
+        self.wall_time = 0.0  # seconds of rollouts and updates, over every session of the run
+        self.elapsed_before = 0.0  # seconds from start to end of the sessions before a resume
         self.saved_step: int | None = None  # global step of the last training checkpoint written or restored
         self.time_rollout = self.time_update = 0.0  # seconds spent in each, for the benchmark
         # The other processes of a data-parallel run (rank 0 starts them; a worker's link is set
@@ -483,9 +484,11 @@ class Trainer:
                     collision=f"{last.get('charts/collision_rate', float('nan')):.2f}",
                 )
                 if save:
-                    self.save()
+                    # The recording first: a kill between the two then repeats this update's
+                    # scalars on resume instead of losing them (the checkpoint would be past them).
                     if self.recorder is not None:
                         self.recorder.flush()  # merges this session's part into train.rrd
+                    self.save()
                 if lead and cfg.snapshot_every is not None and self.update % cfg.snapshot_every == 0:
                     self.save_snapshot()
                 if progress_file is not None:
@@ -574,7 +577,7 @@ class Trainer:
             "scenario": self.scenario.model_dump(mode="json"),
             "train_config": self.cfg.model_dump(),
             "model": self.net.state_dict(),
-            "progress": {"global_step": self.global_step, "update": self.update, "wall_time": self.wall_time},
+            "progress": {"global_step": self.global_step, "update": self.update, "wall_time": self.wall_time, "elapsed_s": self.elapsed()},
         }
         if full:
             p["optimizer"] = self.opt.state_dict()
@@ -615,11 +618,16 @@ class Trainer:
         self.export_policy(self.run_dir / POLICY_FILE)
         return path
 
+    def elapsed(self) -> float:
+        """Seconds the run has taken so far, start-up, rollouts, updates, checkpoints and
+        recording included: this session's since the trainer was made, plus the earlier
+        sessions' up to the checkpoint it resumed from."""
+        return self.elapsed_before + time.perf_counter() - self.created_at
+
     def save_snapshot(self) -> Path:
-        """Keep the policy as it is now in ``snapshots/`` with the seconds since this trainer was
-        made (``elapsed_s``: start-up, rollouts, updates, checkpoints and recording included)."""
+        """Keep the policy as it is now in ``snapshots/`` (its ``progress`` has both clocks)."""
         path = self.run_dir / SNAPSHOT_FOLDER / f"policy_{self.global_step:010d}.pt"
-        save_checkpoint(path, self.payload(full=False) | {"elapsed_s": time.perf_counter() - self.created_at})
+        save_checkpoint(path, self.payload(full=False))
         return path
 
     def export_policy(self, path: Path) -> Path:
@@ -632,6 +640,7 @@ class Trainer:
         self.opt.load_state_dict(data["optimizer"])
         prog = data["progress"]
         self.global_step, self.update, self.wall_time = prog["global_step"], prog["update"], prog.get("wall_time", 0.0)
+        self.elapsed_before = prog.get("elapsed_s", self.wall_time)
         self.saved_step = self.global_step
         if self.rank > 0:
             data = data["workers"][self.rank - 1]

@@ -25,6 +25,7 @@ from hamron.files import FAULT_PAUSE_ENV
 from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, read_checkpoint
 from hamron.recording.reader import read_scalars
 from tests.train.test_training_checkpoint import assert_same
+from tests.train.test_training_checkpoint import without_clocks
 
 SMALL = ["--scenario", "open_crossing", "--robots", "2", "--num-envs", "2", "--rollout-steps", "16", "--chunk-len", "8",
          "--num-minibatches", "2", "--update-epochs", "1", "--eval-every", "1000", "--checkpoint-every", "1", "--threads", "1"]  # fmt: skip
@@ -33,15 +34,12 @@ UPDATES = 8
 BUDGET = ["--steps", str(UPDATES * UPDATE)]
 
 
-def state_without_wall_time(data: dict) -> dict:
-    """A training checkpoint's content, less what differs between equal runs (the wall time)."""
-    return {**data, "progress": {k: v for k, v in data["progress"].items() if k != "wall_time"}}
 
 
 def assert_same_training(a: Path, b: Path) -> None:
     """Two run folders end in the same training state (weights, optimiser, RNGs, environments,
     step count) and the same exported policy, bit for bit."""
-    assert_same(state_without_wall_time(read_checkpoint(a / TRAINING_FILE)), state_without_wall_time(read_checkpoint(b / TRAINING_FILE)))
+    assert_same(without_clocks(read_checkpoint(a / TRAINING_FILE)), without_clocks(read_checkpoint(b / TRAINING_FILE)))
     assert_same(read_checkpoint(a / POLICY_FILE)["model"], read_checkpoint(b / POLICY_FILE)["model"])
 
 

@@ -33,6 +33,11 @@ def assert_same(a, b, where: str = "checkpoint") -> None:
         assert a == b or (a != a and b != b), where  # NaN equals NaN here
 
 
+def without_clocks(data: dict) -> dict:
+    """A training state less its clocks (the run's elapsed time moves between two reads)."""
+    return {**data, "progress": {k: v for k, v in data["progress"].items() if k not in ("wall_time", "elapsed_s")}}
+
+
 def test_training_checkpoint_round_trip(tmp_path):
     t = Trainer(tiny_config(), tmp_path / "r", scenario=tiny_scenario())
     t.train(progress=False, stop_after=1)
@@ -42,7 +47,7 @@ def test_training_checkpoint_round_trip(tmp_path):
     raw = torch.load(path, weights_only=True)  # only tensors and plain data inside
     assert raw["format_version"] == 2
     back = read_checkpoint(path)
-    assert_same(saved, {k: v for k, v in back.items() if k not in ("format_version", "kind")})
+    assert_same(without_clocks(saved), without_clocks({k: v for k, v in back.items() if k not in ("format_version", "kind")}))
     # The pieces that are numpy in memory are numpy again, with their dtypes.
     assert back["env"]["state"]["robot_active"].dtype == np.bool_
     assert back["env"]["state"]["t"].dtype == np.int64
@@ -57,4 +62,5 @@ def test_a_restored_trainer_saves_the_same_state(tmp_path):
     u = Trainer.from_checkpoint(tmp_path / "r")
     second = u.payload(full=True)
     keep = {k: v for k, v in first.items() if k not in ("format_version", "kind")}
-    assert_same(keep, second)
+    assert_same(without_clocks(keep), without_clocks(second))
+    assert second["progress"]["wall_time"] == keep["progress"]["wall_time"]

@@ -23,9 +23,8 @@ from hamron.train.config import TrainConfig
 from hamron.train.ppo import SNAPSHOT_FOLDER, Trainer
 from hamron.train.progress import PROGRESS_FILE
 from hamron.train.workers import merge_stats, worker_seed
-from tests.train.test_faults import state_without_wall_time
 from tests.train.test_ppo import tiny_config, tiny_scenario
-from tests.train.test_training_checkpoint import assert_same
+from tests.train.test_training_checkpoint import assert_same, without_clocks
 
 UPDATE = 16 * 4 * 2  # robot-steps per update: T=16 x 4 environments x 2 robots
 
@@ -47,7 +46,10 @@ def test_stopped_and_resumed_two_worker_run_equals_uninterrupted(tmp_path):
         assert c.update == 2
         c.train(progress=False)
     assert c.update == a.update == 4 and c.global_step == a.global_step == 4 * UPDATE
-    assert_same(state_without_wall_time(read_checkpoint(tmp_path / "a" / TRAINING_FILE)), state_without_wall_time(read_checkpoint(tmp_path / "b" / TRAINING_FILE)))
+    assert_same(without_clocks(read_checkpoint(tmp_path / "a" / TRAINING_FILE)), without_clocks(read_checkpoint(tmp_path / "b" / TRAINING_FILE)))
+    # Both clocks go on across the resume.
+    clocks = [read_checkpoint(tmp_path / "b" / SNAPSHOT_FOLDER / f"policy_{k * UPDATE:010d}.pt")["progress"] for k in (2, 4)]
+    assert clocks[1]["wall_time"] > clocks[0]["wall_time"] > 0 and clocks[1]["elapsed_s"] > clocks[0]["elapsed_s"] > clocks[0]["wall_time"]
     snaps = sorted(p.name for p in (tmp_path / "a" / SNAPSHOT_FOLDER).iterdir())
     assert snaps == [f"policy_{2 * UPDATE:010d}.pt", f"policy_{4 * UPDATE:010d}.pt"]
     assert_same(read_checkpoint(tmp_path / "a" / SNAPSHOT_FOLDER / snaps[-1])["model"], read_checkpoint(tmp_path / "a" / POLICY_FILE)["model"])
