@@ -24,8 +24,7 @@ from hamron.cli import main
 from hamron.files import FAULT_PAUSE_ENV
 from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, read_checkpoint
 from hamron.recording.reader import read_scalars
-from tests.train.test_training_checkpoint import assert_same
-from tests.train.test_training_checkpoint import without_clocks
+from tests.train.test_training_checkpoint import assert_same, without_clocks
 
 SMALL = ["--scenario", "open_crossing", "--robots", "2", "--num-envs", "2", "--rollout-steps", "16", "--chunk-len", "8",
          "--num-minibatches", "2", "--update-epochs", "1", "--eval-every", "1000", "--checkpoint-every", "1", "--threads", "1"]  # fmt: skip
