@@ -27,11 +27,8 @@ import os
 import tempfile
 import time
 
-import numba
-import torch
-
 from hamron.train.config import TrainConfig
-from hamron.train.ppo import Trainer
+from hamron.train.ppo import Trainer, use_threads
 
 FIELDS = ("num_envs", "rollout_steps", "chunk_len", "update_epochs", "num_minibatches", "threads", "workers")
 
@@ -47,13 +44,6 @@ def parse_overrides(text: str) -> dict[str, object]:
     return out
 
 
-def use_threads(n: int) -> None:
-    """Torch's and numba's thread counts are process-wide: each trainer sets its own on its turn
-    (numba first, as Trainer does: starting its OpenMP layer resets the count)."""
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
-    torch.set_num_threads(n)
-
-
 class Timed:
     """One trainer (with its worker processes, if any) and the time its rollouts and updates
     took, in rank 0 (with workers, rank 0's update includes waiting for the others)."""
@@ -67,7 +57,7 @@ class Timed:
         self.steps = 0
 
     def one_update(self) -> None:
-        use_threads(self.tr.cfg.threads)
+        use_threads(self.tr.cfg.threads)  # thread counts are process-wide: each trainer sets its own on its turn
         self.tr.run_update()
         self.steps += self.tr.batch_steps
 

@@ -47,6 +47,15 @@ from hamron.train.workers import Collective, WorkerGroup, merge_stats, weights_d
 SNAPSHOT_FOLDER = "snapshots"  # policy exports kept every snapshot_every updates (time to target)
 
 
+def use_threads(n: int) -> None:
+    """Give the simulator's kernels and torch ``n`` threads each (process-wide). They share the
+    cores: oversubscribed OpenMP threads spin against each other (docs/design.md), so numba gets
+    the same budget. Numba first: launching its OpenMP layer resets the process-wide OpenMP
+    thread count, which would undo torch's setting when torch's pool already exists."""
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    torch.set_num_threads(n)
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -241,12 +250,7 @@ class Trainer:
         self.created_at = time.perf_counter()
         self.cfg = cfg
         self.run_dir = Path(run_dir)
-        # The simulator's kernels share the cores with torch: oversubscribed OpenMP threads
-        # spin against each other (docs/design.md), so numba gets the same thread budget. Numba
-        # first: launching its OpenMP layer resets the process-wide OpenMP thread count, which
-        # would undo torch's setting when torch's pool already exists.
-        numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
-        torch.set_num_threads(cfg.threads)
+        use_threads(cfg.threads)
         self.device = resolve_device(cfg.device)
         if scenario is None:
             scenario = load_scenario(cfg.scenario)
