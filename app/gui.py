@@ -502,12 +502,16 @@ class SandboxGui:
             mark = " ◀" if i == s.selected else ""
             rows.append(f"| R{i}{mark} | {STATUS_TEXT[int(s.status[i])]} | {s.policies[i]} |")
         tot = m.total
-        total_intrusion = "n/a" if tot.intrusion_ratio is None else f"{tot.intrusion_ratio:.1f}%"
+        fig = lambda x, unit: "n/a" if x is None else f"{x:.1f}{unit}"  # noqa: E731
         self.metrics_md.content = (
             f"This episode: {m.running} running, {m.arrived} arrived, {m.collided} collided, "
-            f"{m.timed_out} timed out; intrusion ratio {m.episode_intrusion_ratio:.1f}%  \n"
+            f"{m.timed_out} timed out; intrusion ratio {m.episode_intrusion_ratio:.1f}% "
+            f"(predicted {m.episode_intrusion_ratio_pred:.1f}%)  \n"
             f"All episodes ({tot.robot_episodes} robot-episodes): {tot.successes} successes, "
-            f"{tot.collisions} collisions, {tot.timeouts} timeouts; intrusion ratio {total_intrusion}\n\n" + "\n".join(rows)
+            f"{tot.collisions} collisions, {tot.timeouts} timeouts; intrusion ratio {fig(tot.intrusion_ratio, '%')} "
+            f"(predicted {fig(tot.intrusion_ratio_pred, '%')})  \n"
+            f"Travel time {fig(tot.travel_time, ' s')} and length {fig(tot.travel_length, ' m')} over successes; "
+            f"length {fig(tot.travel_length_all, ' m')} over all\n\n" + "\n".join(rows)
         )
         terms = s.terms[:, s.selected]  # [T, 4]
         if len(terms) >= 2:

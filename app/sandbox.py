@@ -471,7 +471,7 @@ class Sandbox:
         self.state, self.obs = st, out.obs
         ended = out.outcome[0] != RUNNING
         self.status = np.where(ended & (self.status == RUNNING), out.outcome[0], self.status).astype(np.int8)
-        self.log.add(out.outcome[0], out.ep_steps[0], out.ep_length[0], out.ep_intrusions[0])
+        self.log.add(out.outcome[0], out.ep_steps[0], out.ep_length[0], out.ep_intrusions[0], out.ep_intrusions_pred[0])
         self.robot_trail = (self.robot_trail + [st.robot_pos[0].copy()])[-TRAIL_LENGTH:]
         self.human_trail = (self.human_trail + [st.human_pos[0].copy()])[-TRAIL_LENGTH:]
         terms = np.stack([out.terms[k][0] for k in REWARD_TERMS], -1)  # [R, 4]
@@ -651,19 +651,19 @@ class Sandbox:
     # ----------------------------------------------------------------- reporting
     def metrics(self) -> LiveMetrics:
         """Live figures: this episode's robots, and totals over finished robot-episodes (the
-        episode log that ``hamron simulate`` summarises, so intrusion ratios mean the same)."""
+        episode log that ``hamron simulate`` summarises: its means are the same figures)."""
         with self.lock:
             st, s = self.state, self.status
-            now, total = outcome_counts(s), self.log.counts()
+            now, total, means = outcome_counts(s), self.log.counts(), self.log.means()
             return LiveMetrics(
                 t=int(st.t[0]), time_s=float(st.t[0] * self.sim.cfg.dt), max_steps=self.sim.cfg.max_steps,
                 episode=self.episode, episode_over=self.episode_over, running=int((s == RUNNING).sum()),
                 arrived=now["success"], collided=now["collision"], timed_out=now["timeout"],
                 episode_intrusion_ratio=float(np.mean(intrusion_percent(st.ep_intrusions[0], st.ep_steps[0]))),
+                episode_intrusion_ratio_pred=float(np.mean(intrusion_percent(st.ep_intrusions_pred[0], st.ep_steps[0]))),
                 total=Totals(
                     episodes=self.episodes_finished, robot_episodes=len(self.log), successes=total["success"],
-                    collisions=total["collision"], timeouts=total["timeout"],
-                    intrusion_ratio=self.log.mean_intrusion_percent(),
+                    collisions=total["collision"], timeouts=total["timeout"], **means,
                 ),
                 tick_rate=self.tick_rate(),
             )  # fmt: skip

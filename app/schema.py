@@ -61,9 +61,17 @@ class Totals(BaseModel):
     collisions: int
     timeouts: int
     intrusion_ratio: Finite = Field(
-        description="Percent of a robot's steps spent intruding, averaged over the finished robot-episodes "
-        "(as hamron simulate reports it); null before the first one."
+        description="Percent of a robot-episode's steps begun within the intrusion distance (0.25 m) of a human's "
+        "surface, averaged over the finished robot-episodes (as hamron simulate reports it); null before the first one."
     )
+    intrusion_ratio_pred: Finite = Field(
+        description="Percent of a robot-episode's steps begun with the robot overlapping a detected human's k-th "
+        "constant-velocity predicted disc (k = 1..5; CrowdNav++'s intrusion, the test of the prediction reward), "
+        "averaged over the finished robot-episodes (as hamron simulate reports it); null before the first one."
+    )
+    travel_time: Finite = Field(description="Mean time to the goal over the successful robot-episodes (s); null before the first.")
+    travel_length: Finite = Field(description="Mean path length over the successful robot-episodes (m); null before the first.")
+    travel_length_all: Finite = Field(description="Mean path length over all finished robot-episodes (m); null before the first.")
 
 
 class LiveMetrics(BaseModel):
@@ -76,7 +84,8 @@ class LiveMetrics(BaseModel):
     arrived: int = Field(description="Robots of this episode that reached their goal.")
     collided: int = Field(description="Robots of this episode that collided (with anything).")
     timed_out: int = Field(description="Robots of this episode still on their way at max_steps.")
-    episode_intrusion_ratio: float = Field(description="Percent of its steps each robot of this episode spent intruding, averaged over the robots.")
+    episode_intrusion_ratio: float = Field(description="Percent of its steps each robot of this episode spent intruding (total.intrusion_ratio's test), averaged over the robots.")
+    episode_intrusion_ratio_pred: float = Field(description="Percent of its steps each robot of this episode began inside a detected human's predicted disc (total.intrusion_ratio_pred's test), averaged over the robots.")
     total: Totals
     tick_rate: float = Field(description="Measured ticks per second over the last ticks (0 when paused).")
 

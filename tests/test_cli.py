@@ -7,7 +7,7 @@ import pytest
 from hamron.cli import main
 from hamron.evaluate import evaluate
 from hamron.policy.registry import load_policy
-from hamron.sim.metrics import metrics_to_json
+from hamron.sim.metrics import MEANS, RATES, metrics_to_json
 from hamron.sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -20,13 +20,15 @@ def test_simulate_json_reports_the_evaluation_of_its_arguments(capsys):
     log = evaluate(load_policy("straight", sc.sim), sc, episodes=3, seed=4)
     assert out["robot_episodes"] == len(log) == 6
     assert out["metrics"] == json.loads(json.dumps(metrics_to_json(log.summary())))
+    assert list(out["metrics"]) == list(RATES + MEANS)  # intrusion_ratio_pred and travel_length_all too
     m = out["metrics"]
     assert m["success"]["mean"] + m["collision"]["mean"] + m["timeout"]["mean"] == pytest.approx(1.0)
 
 
 def test_simulate_table(capsys):
     assert main(["simulate", "--scenario", "open_crossing", "--policy", "straight", "--episodes", "2"]) == 0
-    assert "success" in capsys.readouterr().out
+    rows = capsys.readouterr().out.splitlines()[2:]  # after the title and the header
+    assert [r.split()[0] for r in rows] == list(RATES + MEANS)
 
 
 def test_scenario_validate_and_show(tmp_path, capsys):

@@ -5,7 +5,10 @@ whether j is detected (active, centre within range, bearing within FoV2/2 of the
 j's velocity from two consecutive detections (not from the simulator's true velocity; zero when
 j was not seen at the previous step), predicts ``horizon`` steps with a constant-velocity model,
 and writes the node features in robot i's frame. The same pass gives the paper's prediction
-penalty r_pred (eq. 2) and the intrusion flag used by the metrics.
+penalty r_pred (eq. 2) and the two intrusion flags of the metrics (``hamron.sim.metrics``):
+``intruding`` (within the intrusion distance of any human, seen or not) and ``intruding_pred``
+(inside the k-th predicted disc of a detected human for some k = 1..horizon: the test r_pred
+makes, humans only).
 
 The kernel takes named bundles (``DetectionRobots``, ``DetectionHumans``, ``Tracks``,
 ``DetectionParams``, ``Detections``; ``hamron.sim.bundle``) and runs as serial/parallel twins
@@ -68,6 +71,7 @@ class Detections(NamedTuple):
     mask: np.ndarray  # [E, R, N] bool visibility mask
     r_pred: np.ndarray  # [E, R] prediction penalty (eq. 2)
     intruding: np.ndarray  # [E, R] bool: within intrusion distance of a human
+    intruding_pred: np.ndarray  # [E, R] bool: inside a detected human's k-th predicted disc, k >= 1
 
 
 @nb.njit(cache=True)
@@ -82,6 +86,7 @@ def _detect_env(e, robots, humans, tracks, params, out):
     dt, fov, det_range, horizon = params.dt, params.fov, params.max_range, params.horizon
     r_collision, intrusion_distance = params.r_collision, params.intrusion_distance
     nodes_out, mask_out, r_pred_out, intrusion_out = out.nodes, out.mask, out.r_pred, out.intruding
+    intrusion_pred_out = out.intruding_pred
     R = robot_pos.shape[1]
     H = human_pos.shape[1]
     half_fov = 0.5 * fov
@@ -92,6 +97,7 @@ def _detect_env(e, robots, humans, tracks, params, out):
         mask_out[e, i, :] = False
         r_pred_out[e, i] = 0.0
         intrusion_out[e, i] = False
+        intrusion_pred_out[e, i] = False
         if not robot_active[e, i]:
             seen[e, i, :] = False
             continue
@@ -152,6 +158,8 @@ def _detect_env(e, robots, humans, tracks, params, out):
                         pen = r_collision / (2.0**k)
                         if pen < best:
                             best = pen
+                        if kind == 2:  # CrowdNav++'s intrusion: a human's predicted disc only
+                            intrusion_pred_out[e, i] = True
                 seen_pos[e, i, n, 0] = qx
                 seen_pos[e, i, n, 1] = qy
             seen[e, i, n] = visible
@@ -176,8 +184,9 @@ def _detect_parallel(robots, humans, tracks, params, out):
 DETECT_TWINS = Twins(_detect_serial, _detect_parallel)
 
 
-def detect(robots: DetectionRobots, humans: DetectionHumans, tracks: Tracks, params: DetectionParams,
-           out: Detections) -> None:
+def detect(
+    robots: DetectionRobots, humans: DetectionHumans, tracks: Tracks, params: DetectionParams, out: Detections
+) -> None:
     """Fill the interaction graph of every robot (see the module docstring) into ``out``, and
     update ``tracks``, in place. Each bundle may be an instance or its ``pack``."""
     out = tuple(out)

@@ -63,6 +63,8 @@ class AdvanceState(NamedTuple):
     ep_length: np.ndarray  # [E, R] (m)
     ep_intrusions: np.ndarray  # [E, R] int64
     intruding: np.ndarray  # [E, R] bool, read only
+    ep_intrusions_pred: np.ndarray  # [E, R] int64
+    intruding_pred: np.ndarray  # [E, R] bool, read only
 
 
 @bundle
@@ -120,6 +122,7 @@ def _advance_env(e, motion, params, st, out):
     pos, vel, yaw, goal, radius, active = st.pos, st.vel, st.yaw, st.goal, st.radius, st.active
     goal_dist, ep_steps, ep_length = st.goal_dist, st.ep_steps, st.ep_length
     ep_intrusions, intruding, t = st.ep_intrusions, st.intruding, st.t
+    ep_intrusions_pred, intruding_pred = st.ep_intrusions_pred, st.intruding_pred
     success, collided, truncated = out.success, out.collided, out.truncated
     outcome, potential = out.outcome, out.potential
     t[e] += 1
@@ -165,8 +168,10 @@ def _advance_env(e, motion, params, st, out):
                 truncated[e, i] = True
                 outcome[e, i] = TIMEOUT
         goal_dist[e, i] = d
-        if intruding[e, i]:
+        if intruding[e, i]:  # both flags are of the state this step began from
             ep_intrusions[e, i] += 1
+        if intruding_pred[e, i]:
+            ep_intrusions_pred[e, i] += 1
         ep_steps[e, i] += 1
 
 

@@ -19,6 +19,10 @@ from hamron.sim.scenario import Scenario
 from hamron.sim.simulator import Simulator
 from hamron.sim.state import State
 
+# State fields added after environment states were first saved (in training checkpoints), with
+# their dtype: an older state loads with them at zero ([E, R] each).
+LATER_FIELDS = {"ep_intrusions_pred": np.int64, "intruding_pred": np.bool_}
+
 
 class VectorEnv:
     """``E`` copies of one scenario, stepped together.
@@ -72,8 +76,20 @@ class VectorEnv:
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         """Continue from :meth:`state_dict`'s ``d``: the next ``step`` is the one that would have
-        followed when ``d`` was saved (its arrays are copied, so ``d`` can be loaded again)."""
-        self.state = State(**{f.name: np.array(d["state"][f.name], copy=True) for f in fields(State)})
+        followed when ``d`` was saved (its arrays are copied, so ``d`` can be loaded again).
+
+        A ``d`` saved before a counter existed (``LATER_FIELDS``) loads with that counter at zero
+        and its flag off: the steps go on as before, and only the robot-episodes then running
+        count from the restore."""
+        saved = d["state"]
+        arrays = {f.name: np.array(saved[f.name], copy=True) for f in fields(State) if f.name in saved}
+        missing = [f.name for f in fields(State) if f.name not in saved]
+        if set(missing) - set(LATER_FIELDS):
+            raise KeyError(f"environment state lacks {sorted(set(missing) - set(LATER_FIELDS))}")
+        shape = arrays["ep_intrusions"].shape  # [E, R], as every counter
+        for name in missing:
+            arrays[name] = np.zeros(shape, LATER_FIELDS[name])
+        self.state = State(**arrays)
         self.rng.bit_generator.state = d["rng"]
 
     def step(self, actions: np.ndarray) -> tuple[Observation, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -84,8 +100,8 @@ class VectorEnv:
         info: dict[str, Any] = dict(out.terms)
         info.update(
             outcome=out.outcome, ep_steps=out.ep_steps, ep_length=out.ep_length,
-            ep_intrusions=out.ep_intrusions, reset_agents=out.reset_agents, env_done=out.env_done,
-            final_obs=out.final_obs,
+            ep_intrusions=out.ep_intrusions, ep_intrusions_pred=out.ep_intrusions_pred,
+            reset_agents=out.reset_agents, env_done=out.env_done, final_obs=out.final_obs,
         )  # fmt: skip
         return out.obs, out.reward, out.terminated, out.truncated, info
 

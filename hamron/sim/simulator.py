@@ -75,7 +75,8 @@ class StepOut:
     outcome: np.ndarray  # int8: outcome of a robot-episode that ended this step, else RUNNING
     ep_steps: np.ndarray  # steps of the robot-episode that ended (valid where outcome != RUNNING)
     ep_length: np.ndarray  # its path length (m)
-    ep_intrusions: np.ndarray  # its number of intrusion steps
+    ep_intrusions: np.ndarray  # its number of intrusion steps (within intrusion distance of a human)
+    ep_intrusions_pred: np.ndarray  # its number of steps begun inside a detected human's predicted disc
     reset_agents: np.ndarray  # bool: the agent in this slot starts anew (clear recurrent state)
     env_done: np.ndarray  # [E] bool: the environment's episode ended and it was reset
     final_obs: Observation | None  # observation before the auto-reset, for the env_done envs
@@ -172,6 +173,8 @@ class Simulator:
             ep_length=z((E, R)),
             ep_intrusions=z((E, R), np.int64),
             intruding=z((E, R), bool),
+            ep_intrusions_pred=z((E, R), np.int64),
+            intruding_pred=z((E, R), bool),
         )
 
     def _reset_envs(self, st: State, envs: np.ndarray, rng: np.random.Generator) -> None:
@@ -186,6 +189,7 @@ class Simulator:
         st.ep_steps[envs] = 0
         st.ep_length[envs] = 0.0
         st.ep_intrusions[envs] = 0
+        st.ep_intrusions_pred[envs] = 0
         pending = envs
         for _ in range(LAYOUT_TRIES):
             failed, reason = self._draw_layout(st, pending, rng)
@@ -216,7 +220,9 @@ class Simulator:
         keep_clear += [(*a.start, hr) for a in sc.humans.fixed] + [(*a.goal, hr) for a in sc.humans.fixed]
         ro = sc.obstacles.random
         layout = self._layout(st)
-        draw = ObstacleDraw(n_fixed=len(sc.obstacles.fixed), radius_min=float(ro.radius_min), radius_max=float(ro.radius_max))
+        draw = ObstacleDraw(
+            n_fixed=len(sc.obstacles.fixed), radius_min=float(ro.radius_min), radius_max=float(ro.radius_max)
+        )
         keep_clear = np.array(keep_clear, np.float64).reshape(-1, 3)
         spawn_obstacles(rng, envs64, layout, draw, keep_clear, self.spawn_rules, found)
         note(found, f"could not place {ro.count} random obstacles clear of each other, the walls and the fixed agents")
@@ -228,7 +234,10 @@ class Simulator:
             st.human_start[envs, k] = a.start
         robots_fixed = np.array([[*a.start, rr] for a in sc.robots.fixed], np.float64).reshape(-1, 3)
         spawn_humans(rng, envs64, self._humans(st), layout, self.human_motion, robots_fixed, self.spawn_rules, found)
-        note(found, f"could not place the {sc.humans.count} random humans ({sc.humans.mode}) clear of obstacles, walls and each other")
+        note(
+            found,
+            f"could not place the {sc.humans.count} random humans ({sc.humans.mode}) clear of obstacles, walls and each other",
+        )
         st.human_speed[envs] = self.cfg.human.pref_speed
         if sc.humans.mode == "static":
             st.human_speed[envs, self.n_fixed_humans :] = 0.0
@@ -291,7 +300,11 @@ class Simulator:
         robot_velocity(act, st.robot_yaw, st.robot_speed, active, v)
         hv = np.empty_like(st.human_vel)
         crowd = Crowd.pack(
-            pos=st.human_pos, vel=st.human_vel, goal=st.human_goal, pref_speed=st.human_speed, active=self.human_active[:E]
+            pos=st.human_pos,
+            vel=st.human_vel,
+            goal=st.human_goal,
+            pref_speed=st.human_speed,
+            active=self.human_active[:E],
         )
         surroundings = Surroundings.pack(obstacles=st.obstacles, segments=st.walls)
         social_force_velocity(crowd, surroundings, self.sf_params, dt, hv)
@@ -318,7 +331,8 @@ class Simulator:
         robots = AdvanceState.pack(
             t=st.t, pos=st.robot_pos, vel=st.robot_vel, yaw=st.robot_yaw, goal=st.robot_goal, radius=st.robot_radius,
             active=active, goal_dist=st.goal_dist, ep_steps=st.ep_steps, ep_length=st.ep_length,
-            ep_intrusions=st.ep_intrusions, intruding=st.intruding,
+            ep_intrusions=st.ep_intrusions, intruding=st.intruding, ep_intrusions_pred=st.ep_intrusions_pred,
+            intruding_pred=st.intruding_pred,
         )  # fmt: skip
         outcomes = Outcomes.pack(
             success=success, collided=collided, truncated=truncated, outcome=outcome, potential=potential
@@ -332,6 +346,7 @@ class Simulator:
         ep_steps = np.where(ended, st.ep_steps, 0)
         ep_length = np.where(ended, st.ep_length, 0.0)
         ep_intrusions = np.where(ended, st.ep_intrusions, 0)
+        ep_intrusions_pred = np.where(ended, st.ep_intrusions_pred, 0)
 
         # 4. Finished robots: respawn (training) or leave the world (evaluation).
         reset_agents = np.zeros((E, R), bool)
@@ -372,7 +387,7 @@ class Simulator:
         return st, StepOut(
             obs=obs, reward=reward, terms=terms, terminated=terminated, truncated=truncated,
             outcome=outcome, ep_steps=ep_steps, ep_length=ep_length, ep_intrusions=ep_intrusions,
-            reset_agents=reset_agents, env_done=env_done, final_obs=final_obs,
+            ep_intrusions_pred=ep_intrusions_pred, reset_agents=reset_agents, env_done=env_done, final_obs=final_obs,
         )  # fmt: skip
 
     def _respawn(self, st: State, which: np.ndarray, rng: np.random.Generator) -> None:
@@ -395,6 +410,7 @@ class Simulator:
         st.ep_steps[e, k] = 0
         st.ep_length[e, k] = 0.0
         st.ep_intrusions[e, k] = 0
+        st.ep_intrusions_pred[e, k] = 0
         # The respawned robot is a new track for every observer, and sees everything anew.
         st.seen[e, k] = False
         node = self.robot_node[:, k]  # [R_observer, m]
@@ -421,17 +437,23 @@ class Simulator:
         mask = np.empty((E, R, N), bool)
         r_pred = np.empty((E, R))
         intruding = np.empty((E, R), bool)
+        intruding_pred = np.empty((E, R), bool)
         robots = DetectionRobots.pack(
             pos=sub.robot_pos, vel=sub.robot_vel, yaw=sub.robot_yaw, radius=sub.robot_radius, active=sub.robot_active
         )
         humans = DetectionHumans.pack(pos=sub.human_pos, radius=sub.human_radius)
         tracks = Tracks.pack(seen_pos=sub.seen_pos, seen=sub.seen)
-        out = Detections.pack(nodes=nodes, mask=mask, r_pred=r_pred, intruding=intruding)
+        out = Detections.pack(nodes=nodes, mask=mask, r_pred=r_pred, intruding=intruding, intruding_pred=intruding_pred)
         detect(robots, humans, tracks, self.detection_params, out)
-        sub.intruding = intruding
+        sub.intruding, sub.intruding_pred = intruding, intruding_pred
         if envs is not None:
-            st.seen[envs], st.seen_pos[envs], st.intruding[envs] = sub.seen, sub.seen_pos, sub.intruding
+            st.seen[envs], st.seen_pos[envs] = sub.seen, sub.seen_pos
+            st.intruding[envs], st.intruding_pred[envs] = sub.intruding, sub.intruding_pred
         state = np.empty((E, R, STATE_DIM), np.float32)
-        intrinsic_state(sub.robot_pos, sub.robot_vel, sub.robot_yaw, sub.robot_goal, sub.robot_radius, sub.robot_speed, state)
-        obs = Observation(lidar=lidar.astype(np.float32), state=state, nodes=nodes, mask=mask, active=sub.robot_active.copy())
+        intrinsic_state(
+            sub.robot_pos, sub.robot_vel, sub.robot_yaw, sub.robot_goal, sub.robot_radius, sub.robot_speed, state
+        )
+        obs = Observation(
+            lidar=lidar.astype(np.float32), state=state, nodes=nodes, mask=mask, active=sub.robot_active.copy()
+        )
         return obs, r_pred

@@ -12,7 +12,7 @@ import numpy as np
 
 # Robot-episode outcomes (``StepOut.outcome``).
 RUNNING, SUCCESS, COLLISION_HUMAN, COLLISION_ROBOT, COLLISION_OBSTACLE, COLLISION_WALL, TIMEOUT = range(7)
-OUTCOME_NAMES = ("running", "success", "collision_human", "collision_robot", "collision_obstacle", "collision_wall", "timeout")
+OUTCOME_NAMES = ("running", "success", "collision_human", "collision_robot", "collision_obstacle", "collision_wall", "timeout")  # fmt: skip
 
 
 @dataclass
@@ -40,6 +40,8 @@ class State:
     ep_length: np.ndarray  # [E, R] path length of the current robot-episode (m)
     ep_intrusions: np.ndarray  # [E, R] int64 steps begun within intrusion distance of a human
     intruding: np.ndarray  # [E, R] bool: within intrusion distance of a human now
+    ep_intrusions_pred: np.ndarray  # [E, R] int64 steps begun inside a detected human's predicted disc
+    intruding_pred: np.ndarray  # [E, R] bool: inside a detected human's k-th predicted disc now, k = 1..horizon
 
     @property
     def num_envs(self) -> int:

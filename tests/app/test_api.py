@@ -7,6 +7,7 @@ import json
 import pytest
 
 from hamron import shipped
+from hamron.sim.metrics import MEANS
 from hamron.sim.scenario import Scenario, load_scenario, save_scenario
 
 from .conftest import SHIPPED, free_spot, small_scenario
@@ -42,8 +43,9 @@ def test_openapi_documents_the_response_shapes(make_client):
     assert set(schemas["WorldState"]["properties"]) == set(c.get("/api/state").json())
     assert {"robots", "humans", "obstacles", "walls", "metrics", "playing", "seed"} <= set(schemas["WorldState"]["properties"])
     assert {"position", "velocity", "goal", "status", "policy", "learned"} <= set(schemas["RobotState"]["properties"])
-    assert {"t", "episode_over", "tick_rate", "total", "episode_intrusion_ratio"} <= set(schemas["LiveMetrics"]["properties"])
+    assert {"t", "episode_over", "tick_rate", "total", "episode_intrusion_ratio", "episode_intrusion_ratio_pred"} <= set(schemas["LiveMetrics"]["properties"])
     assert "percent" in schemas["Totals"]["properties"]["intrusion_ratio"]["description"].lower()
+    assert set(MEANS) <= set(schemas["Totals"]["properties"])  # every mean hamron simulate reports
     for path, model in [("/api/info", "Info"), ("/api/scenarios", "ScenarioEntry"), ("/api/checkpoints", "CheckpointEntry"),
                         ("/api/recordings", "RecordingEntry"), ("/api/policies", "Policies")]:  # fmt: skip
         assert response_ref(path) == model, path

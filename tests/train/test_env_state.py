@@ -6,7 +6,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from hamron.sim.env import VectorEnv
+from hamron.sim.env import LATER_FIELDS, VectorEnv
 from hamron.sim.scenario import load_scenario
 from hamron.sim.state import State
 
@@ -58,3 +58,23 @@ def test_state_dict_restores_into_a_fresh_environment():
     assert set(d["state"]) == {f.name for f in fields(State)}
     with pytest.raises(RuntimeError, match="reset"):
         VectorEnv(scenario(), num_envs=2).state_dict()
+
+
+def test_a_state_saved_before_the_predicted_intrusion_counter_still_loads():
+    """A checkpoint written before ``ep_intrusions_pred`` existed: the counter and its flag start
+    at zero, and every step goes on as from the full state."""
+    a = VectorEnv(scenario(), num_envs=2, seed=1)
+    a.reset()
+    actions = np.random.default_rng(2).uniform(-1, 1, (8, 2, 2, 2))
+    run(a, actions[:3])
+    d = a.state_dict()
+    old = {"state": {k: v for k, v in d["state"].items() if k not in LATER_FIELDS}, "rng": d["rng"]}
+    b = VectorEnv(scenario(), num_envs=2, seed=99)
+    b.load_state_dict(old)
+    assert (b.state.ep_intrusions_pred == 0).all() and not b.state.intruding_pred.any()
+    assert b.state.ep_intrusions_pred.shape == (2, 2) and b.state.ep_intrusions_pred.dtype == np.int64
+    a.load_state_dict(d)
+    for x, y in zip(run(a, actions[3:]), run(b, actions[3:]), strict=True):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(KeyError, match="robot_pos"):
+        b.load_state_dict({"state": {k: v for k, v in d["state"].items() if k != "robot_pos"}, "rng": d["rng"]})
