@@ -12,7 +12,8 @@ from pathlib import Path
 
 from hamron.policy.base import Policy
 from hamron.policy.checkpoint import CheckpointError, build_net, check_compatible, read_checkpoint
-from hamron.policy.hamron_net import HamronPolicy
+from hamron.policy.learned import LearnedPolicy
+from hamron.policy.networks import DEFAULT_ARCH
 from hamron.sim.config import SimConfig
 
 RELOAD_MODES = ("episode", "now")  # when a new policy.pt of a run:NAME policy replaces the weights in use
@@ -59,7 +60,7 @@ class RunWatch:
         return stamp not in (self.loaded.stamp, self.failed) and (self.pending is None or stamp != self.pending[1].stamp)
 
 
-def load_run_policy(path: Path, sim: SimConfig, name: str) -> tuple[HamronPolicy, RunVersion]:
+def load_run_policy(path: Path, sim: SimConfig, name: str) -> tuple[LearnedPolicy, RunVersion]:
     """A ready-to-act policy from a run's ``policy.pt`` and the version it came from, from one
     read of the file. CheckpointError (one line) when it cannot be used here."""
     try:
@@ -69,8 +70,7 @@ def load_run_policy(path: Path, sim: SimConfig, name: str) -> tuple[HamronPolicy
     data = read_checkpoint(path)
     net = build_net(data, path)
     check_compatible(net.cfg, sim, path)
-    policy = HamronPolicy(sim, net, deterministic=True)
-    policy.name = f"hamron:{name}"
+    policy = LearnedPolicy(sim, net, deterministic=True, name=f"{data.get('arch', DEFAULT_ARCH)}:{name}")
     progress = data.get("progress")
     step = progress.get("global_step") if isinstance(progress, dict) else None
     return policy, RunVersion(stamp_of(st), step if isinstance(step, int) else None, st.st_mtime)

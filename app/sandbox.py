@@ -41,7 +41,7 @@ import numpy as np
 
 from hamron.policy.base import Policy
 from hamron.policy.checkpoint import CheckpointError
-from hamron.policy.hamron_net import HamronPolicy
+from hamron.policy.learned import LearnedPolicy
 from hamron.policy.registry import load_policy
 from hamron.sim.metrics import COLLISIONS, EpisodeLog, intrusion_percent, outcome_counts
 from hamron.sim.observation import Observation, node_trajectory
@@ -249,7 +249,7 @@ class Sandbox:
         for spec, idx in self._groups().items():
             pol = self._policy(spec)
             actions[idx] = pol.act(obs.index(idx))
-            if isinstance(pol, HamronPolicy) and pol.last_keep is not None:
+            if isinstance(pol, LearnedPolicy) and pol.last_keep is not None:
                 self.attention[idx] = pol.last_attention
                 self.keep[idx] = pol.last_keep
                 self.learned[idx] = True

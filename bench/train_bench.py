@@ -92,10 +92,11 @@ def main() -> None:
     for name in FIELDS:
         p.add_argument("--" + name.replace("_", "-"), type=int, default=None)
     p.add_argument("--precision", default=None)
+    p.add_argument("--arch", default=None, help="policy network: hamron, lidar_nav or height (TrainConfig.arch)")
     p.add_argument("--baseline", default=None, help="FIELD=VALUE,... : a second configuration (the first's settings plus these), timed alternately")
     p.add_argument("--compile", default=None, help="torch.compile: none, inference, update or both (TrainConfig.compile)")
     args = p.parse_args()
-    over = {k: getattr(args, k) for k in (*FIELDS, "precision", "compile") if getattr(args, k) is not None}
+    over = {k: getattr(args, k) for k in (*FIELDS, "precision", "compile", "arch") if getattr(args, k) is not None}
     cfg = TrainConfig(robots=args.robots, total_steps=10**9, **over)
     base_cfg = None if args.baseline is None else TrainConfig.model_validate(cfg.model_dump() | parse_overrides(args.baseline))
     with tempfile.TemporaryDirectory() as tmp:

@@ -9,11 +9,16 @@ state per agent slot; the caller clears it with :meth:`Policy.reset` where an ag
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import Literal
 
 import numpy as np
 
 from hamron.sim.config import SimConfig
 from hamron.sim.observation import Observation
+
+# The architectures of learned policies (built by hamron.policy.networks; named here, without
+# torch, for the training config).
+Arch = Literal["hamron", "lidar_nav", "height"]
 
 
 class Policy(ABC):

@@ -3,8 +3,9 @@
 A checkpoint is one ``torch.save`` dict:
 
 - ``format_version`` (int), ``kind`` ("hamron");
-- ``net_config`` (HamronNetConfig fields), ``scenario`` (the resolved scenario, with its
-  simulator settings), ``train_config`` (TrainConfig fields);
+- ``arch`` (the network's architecture, :mod:`hamron.policy.networks`; absent in files written
+  before there was a choice, which hold HAMRON), ``net_config`` (that architecture's config
+  fields), ``scenario`` (the resolved scenario, with its simulator settings), ``train_config`` (TrainConfig fields);
 - ``model`` (the network's state dict);
 - training runs add ``optimizer``, ``progress``, ``rng`` and the environment state (``env``), so
   that a run resumes exactly; a *policy export* (what ``checkpoints/`` holds) drops them.
@@ -33,7 +34,8 @@ import numpy as np
 import torch
 
 from hamron.files import atomic_write
-from hamron.policy.hamron_net import HamronNet, HamronNetConfig, HamronPolicy
+from hamron.policy.learned import LearnedPolicy
+from hamron.policy.networks import DEFAULT_ARCH, build_network, parse_network_config
 from hamron.sim.config import SimConfig
 from hamron.workspace import POLICY_FILE, TRAINING_FILE  # re-exported: the files of checkpoint and run folders
 
@@ -174,9 +176,10 @@ def first_line(e: BaseException, limit: int = 200) -> str:
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
-def build_net(data: dict[str, Any], path: Path | str = "checkpoint") -> HamronNet:
+def build_net(data: dict[str, Any], path: Path | str = "checkpoint") -> torch.nn.Module:
+    """The network a checkpoint holds, of its architecture, with its weights."""
     try:
-        net = HamronNet(HamronNetConfig.model_validate(data["net_config"]))
+        net = build_network(parse_network_config(data.get("arch", DEFAULT_ARCH), data["net_config"]))
         net.load_state_dict(data["model"])
     except KeyError as e:
         raise CheckpointError(f"{path}: not a policy checkpoint (no {e.args[0]!r})") from None
@@ -196,29 +199,30 @@ def checkpoint_problem(path: Path) -> str | None:
     return None
 
 
-def check_compatible(net_config: HamronNetConfig, sim: SimConfig, path: Path | str) -> None:
-    """The scenario must give observations of the shapes the network was trained on."""
+def check_compatible(net_config, sim: SimConfig, path: Path | str) -> None:
+    """The scenario must give observations of the shapes the network was trained on (the node
+    width only for a network that reads nodes)."""
     from hamron.sim.observation import node_dim
 
     if net_config.num_rays != sim.lidar.num_rays:
         raise CheckpointError(
             f"{path}: the network takes {net_config.num_rays} LiDAR rays, the scenario gives {sim.lidar.num_rays}"
         )
-    if net_config.node_dim != node_dim(sim.detection.horizon):
+    if hasattr(net_config, "node_dim") and net_config.node_dim != node_dim(sim.detection.horizon):
         raise CheckpointError(
             f"{path}: the network takes node features of width {net_config.node_dim}, the scenario gives"
             f" {node_dim(sim.detection.horizon)} (detection.horizon {sim.detection.horizon})"
         )
 
 
-def load_checkpoint_policy(path: Path, sim: SimConfig, device: str = "cpu", deterministic: bool = True) -> HamronPolicy:
-    """A ready-to-act :class:`HamronPolicy` from a checkpoint file or folder."""
+def load_checkpoint_policy(path: Path, sim: SimConfig, device: str = "cpu", deterministic: bool = True) -> LearnedPolicy:
+    """A ready-to-act :class:`LearnedPolicy` from a checkpoint file or folder, of whatever
+    architecture it holds."""
     data = read_checkpoint(path)
     net = build_net(data, path)
     check_compatible(net.cfg, sim, path)
-    policy = HamronPolicy(sim, net, deterministic=deterministic, device=device)
-    policy.name = f"hamron:{Path(path).name}"
-    return policy
+    arch = data.get("arch", DEFAULT_ARCH)
+    return LearnedPolicy(sim, net, deterministic=deterministic, device=device, name=f"{arch}:{Path(path).name}")
 
 
 # --------------------------------------------------------------- conversion

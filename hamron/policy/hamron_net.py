@@ -1,4 +1,4 @@
-"""The HAMRON actor-critic network (paper section II-B) and its :class:`Policy` wrapper.
+"""The HAMRON actor-critic network (paper section II-B).
 
 One observation o = {LiDAR l, intrinsic state w, interaction graph G} per agent, batched over a
 flat agent axis ``B`` (environments x robots)::
@@ -36,8 +36,8 @@ Choices the paper leaves open, and ours:
   squashed — clip it to norm <= pref_speed when executing, and compute PPO log-probs on the
   unclipped sample (as CleanRL does). ``"linear"`` leaves the mean unbounded.
   The log-std is a learned, state-independent vector ``[2]``.
-- **GRU.** Our own cell with the same equations as :class:`torch.nn.GRUCell`, so that the
-  input projection of a whole sequence runs as one matmul over T*B and only the hidden-state
+- **GRU.** Our own cell (:class:`~hamron.policy.layers.GRUCore`) with the same equations as
+  :class:`torch.nn.GRUCell`, so that the input projection of a whole sequence runs as one matmul over T*B and only the hidden-state
   projection is sequential.
 
 Speed (the PPO update dominates training; see ``bench/net_bench.py``): the encoders run once over
@@ -50,28 +50,19 @@ select's backward zero-fills the whole source tensor). The defaults are sized fo
 from __future__ import annotations
 
 import math
-from typing import Literal, NamedTuple
+from typing import Literal
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
 
-from hamron.policy.base import Policy
+from hamron.policy.layers import GRUCore, LidarEncoder, NetOutput, StateEncoder, layer, squashed_mean
 from hamron.sim.config import SimConfig
-from hamron.sim.observation import (
-    NODE_RADIUS,
-    NODE_TRAJ_START,
-    STATE_DIM,
-    STATE_FIELDS,
-    Observation,
-    S,
-    node_dim,
-)
+from hamron.sim.observation import NODE_RADIUS, NODE_TRAJ_START, node_dim
 
 # --------------------------------------------------------------------------------------------
-# Config and outputs
+# Config
 # --------------------------------------------------------------------------------------------
 
 
@@ -132,24 +123,6 @@ class HamronNetConfig(BaseModel):
         return cls(**(base | overrides))
 
 
-class NetOutput(NamedTuple):
-    """What :meth:`HamronNet.forward` returns (leading shape ``[B]``; ``[T, B]`` from
-    :meth:`HamronNet.forward_sequence`, except ``h_new`` which is always the last ``[B, H]``)."""
-
-    mean: Tensor  # [..., 2] action mean, robot frame (m/s)
-    log_std: Tensor  # [..., 2] log-std (state-independent, broadcast)
-    value: Tensor  # [...] critic value
-    h_new: Tensor  # [B, H] GRU hidden state after the (last) step
-    attention: Tensor  # [..., N] first-layer attention of the ego over the nodes (head mean)
-    keep: Tensor  # [..., N] hard 0/1 keep mask (straight-through gradients); ego 1, invisible 0
-    keep_prob: Tensor  # [..., N] softmax keep probability; ego 1, invisible 0
-    gumbel_noise: Tensor | None  # [..., N, 2] noise used for the keep mask (None if deterministic)
-
-    def dist(self) -> torch.distributions.Normal:
-        """Diagonal Gaussian over (vx, vy); sum ``log_prob(a)`` over the last axis."""
-        return torch.distributions.Normal(self.mean, self.log_std.exp())
-
-
 def sample_gumbel(shape, generator: torch.Generator | None = None, device=None) -> Tensor:
     """Standard Gumbel noise ``-log(-log U)`` (float32), e.g. for ``gumbel_noise [..., N, 2]``."""
     u = torch.rand(shape, generator=generator, device=device).clamp(1e-10, 1.0 - 1e-7)
@@ -159,105 +132,6 @@ def sample_gumbel(shape, generator: torch.Generator | None = None, device=None) 
 # --------------------------------------------------------------------------------------------
 # Building blocks
 # --------------------------------------------------------------------------------------------
-
-
-def _layer(i: int, o: int, gain: float = math.sqrt(2)) -> nn.Linear:
-    """Linear layer with orthogonal init and zero bias (the usual PPO initialisation)."""
-    lin = nn.Linear(i, o)
-    nn.init.orthogonal_(lin.weight, gain)
-    nn.init.zeros_(lin.bias)
-    return lin
-
-
-class LidarEncoder(nn.Module):
-    """``[M, n_rays]`` ranges (m) -> ``[M, lidar_features]``: 4 strided 1D convs, ReLU, linear.
-
-    The 1D convs are run as ``(1, k)`` 2D convs in channels-last layout: oneDNN's kernels for
-    that layout beat ``Conv1d`` on CPU, forward and backward (``docs/performance.md``).
-    """
-
-    def __init__(self, cfg: HamronNetConfig):
-        super().__init__()
-        self.inv_range = 1.0 / cfg.lidar_max_range
-        self.num_rays = cfg.num_rays
-        convs: list[nn.Module] = []
-        c_in, length = 1, cfg.num_rays
-        for c, k, s in zip(cfg.lidar_channels, cfg.lidar_kernels, cfg.lidar_strides, strict=True):
-            conv = nn.Conv2d(c_in, c, (1, k), stride=(1, s))
-            nn.init.kaiming_normal_(conv.weight, nonlinearity="relu")
-            nn.init.zeros_(conv.bias)
-            convs.append(conv)
-            c_in, length = c, (length - k) // s + 1
-            if length < 1:
-                raise ValueError(f"LiDAR of {cfg.num_rays} rays is too short for the conv stack")
-        self.convs = nn.ModuleList(convs).to(memory_format=torch.channels_last)
-        self.out_len = length
-        self.out = _layer(c_in * length, cfg.lidar_features)
-
-    def forward(self, lidar: Tensor) -> Tensor:
-        M = lidar.shape[0]
-        x = (lidar * self.inv_range).clamp(0.0, 1.0)  # [M, rays], in [0, 1]
-        x = x.view(M, 1, 1, self.num_rays).contiguous(memory_format=torch.channels_last)
-        for conv in self.convs:
-            x = F.relu(conv(x))  # [M, C, 1, L], stored as [M, 1, L, C]
-        # Flatten in storage order (ray-major, channel-minor): a view, not a copy.
-        x = x.permute(0, 2, 3, 1).reshape(M, -1)  # [M, L * C]
-        return F.relu(self.out(x))
-
-
-class StateEncoder(nn.Module):
-    """``[M, STATE_DIM]`` intrinsic state -> ``[M, state_features]``. Lengths are divided by
-    ``distance_scale``, speeds by ``speed_scale``; yaw cos/sin are left as they are."""
-
-    _SPEEDS = frozenset({"vel_x", "vel_y", "pref_speed"})
-    _UNITLESS = frozenset({"yaw_cos", "yaw_sin"})
-
-    def __init__(self, cfg: HamronNetConfig):
-        super().__init__()
-        scale = [
-            1.0 if f in self._UNITLESS else 1.0 / cfg.speed_scale if f in self._SPEEDS else 1.0 / cfg.distance_scale
-            for f in STATE_FIELDS
-        ]
-        self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
-        self.mlp = nn.Sequential(
-            _layer(STATE_DIM, cfg.state_hidden),
-            nn.ReLU(),
-            _layer(cfg.state_hidden, cfg.state_features),
-            nn.ReLU(),
-        )
-
-    def forward(self, state: Tensor) -> Tensor:
-        return self.mlp(state * self.scale)
-
-
-class GRUCore(nn.Module):
-    """A GRU cell with :class:`torch.nn.GRUCell`'s equations, split so that the input
-    projection of a whole sequence is one matmul (see :meth:`input_proj`)."""
-
-    def __init__(self, input_size: int, hidden: int):
-        super().__init__()
-        self.hidden = hidden
-        self.weight_ih = nn.Parameter(torch.empty(3 * hidden, input_size))
-        self.weight_hh = nn.Parameter(torch.empty(3 * hidden, hidden))
-        self.bias_ih = nn.Parameter(torch.zeros(3 * hidden))
-        self.bias_hh = nn.Parameter(torch.zeros(3 * hidden))
-        for w in (self.weight_ih, self.weight_hh):
-            for chunk in w.data.chunk(3, 0):
-                nn.init.orthogonal_(chunk)
-
-    def input_proj(self, x: Tensor) -> Tensor:
-        """``[..., input_size] -> [..., 3H]`` (gates r, z, n)."""
-        return F.linear(x, self.weight_ih, self.bias_ih)
-
-    def step(self, gi: Tensor, h: Tensor) -> Tensor:
-        """One step from a projected input ``gi [B, 3H]`` and hidden ``h [B, H]``."""
-        gh = F.linear(h, self.weight_hh, self.bias_hh)
-        i_r, i_z, i_n = gi.chunk(3, -1)
-        h_r, h_z, h_n = gh.chunk(3, -1)
-        r = torch.sigmoid(i_r + h_r)
-        z = torch.sigmoid(i_z + h_z)
-        n = torch.tanh(i_n + r * h_n)
-        return n + z * (h - n)  # = (1 - z) * n + z * h
 
 
 # --------------------------------------------------------------------------------------------
@@ -277,33 +151,40 @@ class HamronNet(nn.Module):
         D, heads = cfg.node_embed, cfg.gat_heads
         self.heads, self.dh = heads, D // heads
 
-        self.lidar_enc = LidarEncoder(cfg)
-        self.state_enc = StateEncoder(cfg)
+        self.lidar_enc = LidarEncoder(
+            cfg.num_rays,
+            cfg.lidar_max_range,
+            cfg.lidar_channels,
+            cfg.lidar_kernels,
+            cfg.lidar_strides,
+            cfg.lidar_features,
+        )
+        self.state_enc = StateEncoder(cfg.distance_scale, cfg.speed_scale, (cfg.state_hidden, cfg.state_features))
 
         # Node input: type one-hot, radius, trajectory (scaled), plus |p0| (scaled).
         node_in = cfg.node_dim + 1
-        self.node_mlp = nn.Sequential(_layer(node_in, D), nn.ReLU(), _layer(D, D), nn.ReLU())
+        self.node_mlp = nn.Sequential(layer(node_in, D), nn.ReLU(), layer(D, D), nn.ReLU())
         # GAT 1 (all pairs). Separate q/k/v layers: contiguous outputs for bmm, and no
         # slice backward (each would zero-fill a [M, N, 3D] gradient).
-        self.q1, self.k1, self.v1 = (_layer(D, D, gain=1.0) for _ in range(3))
-        self.o1 = _layer(D, D)
+        self.q1, self.k1, self.v1 = (layer(D, D, gain=1.0) for _ in range(3))
+        self.o1 = layer(D, D)
         # Keep/drop logits per edge ego <- j: MLP over [h1_ego, h1_j], with its first layer
         # split so the ego half is computed once per agent, not once per node.
-        self.keep_j = _layer(D, cfg.keep_hidden)
+        self.keep_j = layer(D, cfg.keep_hidden)
         self.keep_ego = nn.Linear(D, cfg.keep_hidden, bias=False)
         nn.init.orthogonal_(self.keep_ego.weight, math.sqrt(2))
-        self.keep_out = _layer(cfg.keep_hidden, 2, gain=0.01)
+        self.keep_out = layer(cfg.keep_hidden, 2, gain=0.01)
         with torch.no_grad():  # p(keep) starts near sigmoid(keep_bias_init)
             self.keep_out.bias[0] = cfg.keep_bias_init
         # GAT 2 (ego query over the kept nodes).
-        self.q2, self.k2, self.v2 = (_layer(D, D, gain=1.0) for _ in range(3))
-        self.o2 = _layer(D, D)
+        self.q2, self.k2, self.v2 = (layer(D, D, gain=1.0) for _ in range(3))
+        self.o2 = layer(D, D)
 
         joint = D + cfg.lidar_features + cfg.state_features
         self.gru = GRUCore(joint, cfg.gru_hidden)
         H = cfg.gru_hidden
-        self.actor = nn.Sequential(_layer(H, cfg.head_hidden), nn.ReLU(), _layer(cfg.head_hidden, 2, 0.01))
-        self.critic = nn.Sequential(_layer(H, cfg.head_hidden), nn.ReLU(), _layer(cfg.head_hidden, 1, 1.0))
+        self.actor = nn.Sequential(layer(H, cfg.head_hidden), nn.ReLU(), layer(cfg.head_hidden, 2, 0.01))
+        self.critic = nn.Sequential(layer(H, cfg.head_hidden), nn.ReLU(), layer(cfg.head_hidden, 1, 1.0))
         self.log_std = nn.Parameter(torch.full((2,), cfg.log_std_init))
 
         self.register_buffer(
@@ -400,11 +281,7 @@ class HamronNet(nn.Module):
         return joint, attention, keep, keep_prob, noise
 
     def _heads(self, h: Tensor, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        raw = self.actor(h).float()  # [..., 2]
-        if self.cfg.mean_squash == "tanh":
-            mean = torch.tanh(raw) * state[..., S["pref_speed"], None]
-        else:
-            mean = raw
+        mean = squashed_mean(self.actor(h).float(), state, self.cfg.mean_squash)  # [..., 2]
         value = self.critic(h).float().squeeze(-1)
         return mean, self.log_std.expand_as(mean), value
 
@@ -476,90 +353,7 @@ class HamronNet(nn.Module):
             flat(lidar), flat(state), flat(nodes), flat(mask), det, flat(gumbel_noise)
         )
         gi = self.gru.input_proj(joint).view(T, B, -1)  # [T, B, 3H], one matmul
-        keepf = (~starts).unsqueeze(-1).to(h0.dtype)  # [T, B, 1]
-        h, hs = h0, []
-        # unbind, not gi[t]: each select's backward would zero-fill a whole [T, B, 3H] tensor.
-        for gi_t, keep_t in zip(gi.unbind(0), keepf.unbind(0), strict=True):
-            h = self.gru.step(gi_t, h * keep_t)
-            hs.append(h)
-        hseq = torch.stack(hs)  # [T, B, H]
+        hseq, h = self.gru.unroll(gi, h0, starts)  # [T, B, H], [B, H]
         mean, log_std, value = self._heads(hseq, state)
         unflat = lambda a: None if a is None else a.view(T, B, *a.shape[1:])  # noqa: E731
         return NetOutput(mean, log_std, value, h, unflat(attention), unflat(keep), unflat(keep_prob), unflat(noise))
-
-
-# --------------------------------------------------------------------------------------------
-# Policy wrapper
-# --------------------------------------------------------------------------------------------
-
-
-class HamronPolicy(Policy):
-    """:class:`Policy` around a :class:`HamronNet`: numpy in, numpy out, one GRU state per agent
-    slot. Deterministic by default (actor mean, argmax keep mask); ``deterministic=False``
-    samples the Gumbel mask and the Gaussian from its own seeded generator.
-
-    After each :meth:`act`, ``last_attention``, ``last_keep`` (``[B, N]`` float32) and
-    ``last_value`` (``[B]``) hold what the net saw, for the sandbox.
-    """
-
-    name = "hamron"
-
-    def __init__(
-        self,
-        sim: SimConfig,
-        net: HamronNet | None = None,
-        *,
-        deterministic: bool = True,
-        seed: int | None = None,
-        device: str | torch.device = "cpu",
-    ):
-        super().__init__(sim)
-        self.device = torch.device(device)
-        self.net = (net or HamronNet(HamronNetConfig.from_sim(sim))).to(self.device).eval()
-        self.deterministic = deterministic
-        self.generator = torch.Generator(device="cpu")
-        if seed is not None:
-            self.generator.manual_seed(seed)
-        self.hidden: Tensor | None = None  # [B, H]
-        self.last_attention: np.ndarray | None = None
-        self.last_keep: np.ndarray | None = None
-        self.last_value: np.ndarray | None = None
-
-    def reset(self, done: np.ndarray | None = None) -> None:
-        if done is None or self.hidden is None:
-            self.hidden = None
-            return
-        done_t = torch.as_tensor(np.asarray(done, dtype=bool).reshape(-1), device=self.device)
-        self.hidden[done_t] = 0.0
-
-    @torch.no_grad()
-    def act(self, obs: Observation) -> np.ndarray:
-        B = obs.active.shape[0]
-        if self.hidden is None or self.hidden.shape[0] != B:
-            self.hidden = self.net.initial_state(B, self.device)
-        t = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
-        lidar, state, nodes = t(obs.lidar), t(obs.state), t(obs.nodes)
-        mask = t(obs.mask, torch.bool)
-        noise = None
-        if not self.deterministic:
-            noise = sample_gumbel((*mask.shape, 2), self.generator).to(self.device)
-        out = self.net(
-            lidar, state, nodes, mask, self.hidden, deterministic_mask=self.deterministic, gumbel_noise=noise
-        )
-        active = t(obs.active, torch.bool)
-        self.hidden = torch.where(active.unsqueeze(-1), out.h_new, 0.0)
-        action = out.mean
-        if not self.deterministic:
-            eps = torch.randn(action.shape, generator=self.generator).to(self.device)
-            action = action + out.log_std.exp() * eps
-        action = action.double().cpu().numpy()
-        # Clip to the robot's preferred speed (norm), zero for robots out of the world.
-        v_max = obs.state[:, S["pref_speed"]].astype(np.float64)
-        norm = np.linalg.norm(action, axis=-1)
-        # (1 - 1e-12): rounding in the rescale must not leave the norm a hair above v_max.
-        scale = np.where(norm > v_max, v_max / np.maximum(norm, 1e-12) * (1.0 - 1e-12), 1.0)
-        action *= (scale * obs.active)[:, None]
-        self.last_attention = out.attention.float().cpu().numpy()
-        self.last_keep = out.keep.float().cpu().numpy()
-        self.last_value = out.value.float().cpu().numpy()
-        return action

@@ -6,12 +6,17 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from hamron.policy.base import Arch
 from hamron.sim.config import SEED_MAX
 
 
 class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN or inf in a float is refused by name
 
+    arch: Arch = Field(
+        "hamron",
+        description="Policy network: 'hamron' (the paper's), or the baselines of its Table I, 'lidar_nav' (Fan et al.: stacked LiDAR scans, goal, velocity) and 'height' (Liu et al.: crowd attention, LiDAR, GRU); docs/training.md, Table I.",
+    )
     scenario: str = Field("paper_default", description="Scenario name (shipped, or scenarios/NAME.json in the current folder) or JSON file.")
     robots: int | None = Field(3, ge=1, description="Robots per environment (None: the scenario's).")
     total_steps: int = Field(10_000_000, ge=1, description="Training budget in robot-steps (agent transitions).")

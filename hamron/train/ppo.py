@@ -29,11 +29,14 @@ from typing import Any
 import numba
 import numpy as np
 import torch
+from pydantic import BaseModel
 from tqdm import tqdm
 
 from hamron.files import remove_stale_temporaries
 from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, read_checkpoint, save_checkpoint
-from hamron.policy.hamron_net import HamronNet, HamronNetConfig, HamronPolicy, sample_gumbel
+from hamron.policy.hamron_net import sample_gumbel
+from hamron.policy.learned import LearnedPolicy
+from hamron.policy.networks import DEFAULT_ARCH, architecture_of, build_network, network_config, parse_network_config
 from hamron.sim.env import VectorEnv
 from hamron.sim.metrics import EpisodeLog
 from hamron.sim.observation import STATE_DIM, Observation, S
@@ -141,7 +144,7 @@ def ppo_loss(
     return loss, stats
 
 
-LossFn = Callable[[HamronNet, dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor]]]
+LossFn = Callable[[torch.nn.Module, dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor]]]
 
 
 def make_minibatch_loss(cfg: TrainConfig, device_type: str) -> LossFn:
@@ -155,7 +158,7 @@ def make_minibatch_loss(cfg: TrainConfig, device_type: str) -> LossFn:
         clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, norm_adv=cfg.norm_adv, clip_vloss=cfg.clip_vloss
     )
 
-    def loss_fn(net: HamronNet, d: dict[str, torch.Tensor], h0: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def loss_fn(net: torch.nn.Module, d: dict[str, torch.Tensor], h0: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         with torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
             out = net.forward_sequence(
                 d["lidar"], d["state"], d["nodes"], d["mask"], h0, d["starts"],
@@ -234,7 +237,7 @@ class Trainer:
         cfg: TrainConfig,
         run_dir: Path,
         scenario: Scenario | None = None,
-        net_config: HamronNetConfig | None = None,
+        net_config: BaseModel | None = None,
         recorder=None,
         rank: int = 0,
         resume: bool = False,
@@ -266,8 +269,10 @@ class Trainer:
         if cfg.rollout_steps % cfg.chunk_len:
             raise ValueError("chunk_len must divide rollout_steps")
         torch.manual_seed(cfg.seed)
-        self.net_config = net_config or HamronNetConfig.from_sim(scenario.sim)
-        self.net = HamronNet(self.net_config).to(self.device)
+        self.net_config = net_config or network_config(cfg.arch, scenario.sim)
+        if architecture_of(self.net_config) != cfg.arch:
+            raise ValueError(f"arch: the run trains {cfg.arch!r}, the network config given is {architecture_of(self.net_config)!r}'s")
+        self.net = build_network(self.net_config).to(self.device)
         self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=1e-5)
         loss_fn = make_minibatch_loss(cfg, self.device.type)
         self._loss_fn = torch.compile(loss_fn, dynamic=False) if cfg.compile in ("update", "both") else loss_fn
@@ -561,8 +566,8 @@ class Trainer:
 
         env = VectorEnv(self.scenario, num_envs=1, seed=seed, end_mode="remove")
         obs = env.reset()
-        policy = HamronPolicy(self.scenario.sim, self.net, deterministic=True, device=self.device)
-        self.net.train()  # HamronPolicy switched it to eval(); the masks are chosen explicitly anyway
+        policy = LearnedPolicy(self.scenario.sim, self.net, deterministic=True, device=self.device)
+        self.net.train()  # LearnedPolicy switched it to eval(); the masks are chosen explicitly anyway
         for k in range(self.scenario.sim.max_steps):
             state_before = env.state
             action = policy.act(obs.flat())
@@ -577,6 +582,7 @@ class Trainer:
     # ------------------------------------------------------------------ checkpoints
     def payload(self, full: bool) -> dict[str, Any]:
         p: dict[str, Any] = {
+            "arch": self.cfg.arch,
             "net_config": self.net_config.model_dump(),
             "scenario": self.scenario.model_dump(mode="json"),
             "train_config": self.cfg.model_dump(),
@@ -668,7 +674,7 @@ class Trainer:
         data = read_training_state(run_dir)
         cfg = resume_config(TrainConfig.model_validate(data["train_config"]), changes or {})
         scenario = Scenario.model_validate(data["scenario"])
-        net_config = HamronNetConfig.model_validate(data["net_config"])
+        net_config = parse_network_config(data.get("arch", DEFAULT_ARCH), data["net_config"])
         trainer = cls(cfg, run_dir, scenario=scenario, net_config=net_config, recorder=recorder, resume=True)
         trainer.restore(data)
         return trainer

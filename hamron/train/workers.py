@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rank", type=int, required=True)
     args = p.parse_args(argv)
     die_with_parent()
-    from hamron.policy.hamron_net import HamronNetConfig
+    from hamron.policy.networks import parse_network_config
     from hamron.sim.scenario import Scenario
     from hamron.train.config import TrainConfig
     from hamron.train.ppo import Trainer, read_training_state
@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = Path(setup["run_dir"])
     trainer = Trainer(
         cfg, run_dir, scenario=Scenario.model_validate(setup["scenario"]),
-        net_config=HamronNetConfig.model_validate(setup["net_config"]), rank=args.rank,
+        net_config=parse_network_config(cfg.arch, setup["net_config"]), rank=args.rank,
     )  # fmt: skip
     if setup["resume"]:
         trainer.restore(read_training_state(run_dir))

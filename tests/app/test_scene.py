@@ -8,7 +8,7 @@ from hamron_app.scene import FADED
 
 from hamron.palette import ARRIVED, COLLIDED, TIMED_OUT
 from hamron.policy.checkpoint import load_checkpoint_policy
-from hamron.policy.hamron_net import HamronPolicy
+from hamron.policy.learned import LearnedPolicy
 from hamron.sim.lidar import lidar_points
 from hamron.sim.observation import node_trajectory
 from hamron.sim.scenario import Scenario, save_scenario
@@ -81,7 +81,7 @@ def test_checkpoint_fixture_loads():
     with TemporaryDirectory() as d:
         path = make_checkpoint(Path(d) / "hamron_x", small_scenario())
         pol = load_checkpoint_policy(path.parent, small_scenario().sim)
-    assert isinstance(pol, HamronPolicy)
+    assert isinstance(pol, LearnedPolicy)
 
 
 def test_attention_edges_equal_the_policys_keep_mask(make_client, small_dir, checkpoint_dir):
@@ -90,7 +90,7 @@ def test_attention_edges_equal_the_policys_keep_mask(make_client, small_dir, che
     scene.set_overlays(all_robots=True)
     c.post("/api/sim/step", json={"steps": 3})
     pol = sb.policies["hamron_tiny"]
-    assert isinstance(pol, HamronPolicy)
+    assert isinstance(pol, LearnedPolicy)
     R, N = sb.sim.R, sb.sim.N
     keep, att = pol.last_keep, pol.last_attention  # [R, N]: the policy acted on the shown state
     mask = sb.obs.mask[0]

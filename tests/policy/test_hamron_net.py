@@ -1,4 +1,4 @@
-"""HamronNet and HamronPolicy: shapes, masking and padding, permutation invariance, the Gumbel
+"""HamronNet and LearnedPolicy: shapes, masking and padding, permutation invariance, the Gumbel
 interaction filter, sequence unrolling, and the numpy Policy wrapper."""
 
 from __future__ import annotations
@@ -9,13 +9,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hamron.policy.hamron_net import (
-    GRUCore,
-    HamronNet,
-    HamronNetConfig,
-    HamronPolicy,
-    sample_gumbel,
-)
+from hamron.policy.hamron_net import HamronNet, HamronNetConfig, sample_gumbel
+from hamron.policy.layers import GRUCore
+from hamron.policy.learned import LearnedPolicy
 from hamron.sim.config import SimConfig
 from hamron.sim.observation import (
     NODE_RADIUS,
@@ -350,7 +346,7 @@ def test_policy_act_shapes_clipping_and_diagnostics():
     sim = SimConfig()
     obs = make_observation().flat()
     B, N = obs.mask.shape
-    policy = HamronPolicy(sim, make_net())
+    policy = LearnedPolicy(sim, make_net())
     with torch.no_grad():
         policy.net.actor[-1].weight.mul_(50)  # big raw means, so that clipping matters
     a = policy.act(obs)
@@ -368,7 +364,7 @@ def test_policy_act_shapes_clipping_and_diagnostics():
 def test_policy_reset_and_recurrence():
     sim = SimConfig()
     obs = make_observation(seed=1).flat()
-    policy = HamronPolicy(sim, make_net())
+    policy = LearnedPolicy(sim, make_net())
     a1 = policy.act(obs)
     assert policy.hidden.abs().sum() > 0
     assert (policy.hidden[~torch.as_tensor(obs.active)] == 0).all()  # inactive slots stay zero
@@ -388,9 +384,9 @@ def test_stochastic_policy_is_seeded():
     sim = SimConfig()
     obs = make_observation(seed=2).flat()
     net = make_net()
-    a = HamronPolicy(sim, net, deterministic=False, seed=7).act(obs)
-    b = HamronPolicy(sim, net, deterministic=False, seed=7).act(obs)
-    c = HamronPolicy(sim, net, deterministic=False, seed=8).act(obs)
+    a = LearnedPolicy(sim, net, deterministic=False, seed=7).act(obs)
+    b = LearnedPolicy(sim, net, deterministic=False, seed=7).act(obs)
+    c = LearnedPolicy(sim, net, deterministic=False, seed=8).act(obs)
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
     assert (np.linalg.norm(a, axis=-1) <= obs.state[:, S["pref_speed"]] + 1e-9).all()
