@@ -1,4 +1,4 @@
-"""The ``hamron`` command line: simulate/evaluate policies, check and draw scenarios, train."""
+"""The ``hamron`` command line: simulate/evaluate policies, check and draw scenarios, train, sweep."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ import sys
 import time
 from pathlib import Path
 
+from hamron.table1 import add_table1_parser
 from hamron.train.cli import add_export_parser, add_train_parser
+from hamron.train.sweep import add_sweep_parser
 
 
 def _workspace(args):
@@ -143,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_train_parser(sub)
     add_export_parser(sub)
+    add_table1_parser(sub)
+    add_sweep_parser(sub)
 
     return p
 
