@@ -197,9 +197,9 @@ def cmd_export(args) -> int:
     data = read_checkpoint(args.run / TRAINING_FILE)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    keep = ("net_config", "scenario", "train_config", "model", "progress")
-    save_checkpoint(out / POLICY_FILE, {k: data[k] for k in keep})
-    config = {k: data[k] for k in ("net_config", "scenario", "train_config", "progress")}
+    keep = ("arch", "net_config", "scenario", "train_config", "model", "progress")  # arch: absent before there was a choice
+    save_checkpoint(out / POLICY_FILE, {k: data[k] for k in keep if k in data})
+    config = {k: data[k] for k in ("arch", "net_config", "scenario", "train_config", "progress") if k in data}
     atomic_write_text(out / "config.json", json.dumps(config, indent=2) + "\n")
     rrd = args.run / "train.rrd"
     if rrd.is_file():
