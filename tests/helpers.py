@@ -28,3 +28,25 @@ def private_xdg_dirs(tmp_path, monkeypatch) -> None:
     (analytics settings) stays out of the home folder."""
     for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
         monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
+
+
+def save_network_checkpoint(folder, arch: str, scenario: Scenario, seed: int = 0, adjust=None):
+    """An untrained ``arch`` checkpoint ``folder/policy.pt`` for ``scenario`` (``adjust(net)``
+    may change its weights first); returns the network."""
+    import torch
+
+    from hamron.policy.checkpoint import POLICY_FILE, save_checkpoint
+    from hamron.policy.networks import build_network, network_config
+
+    torch.manual_seed(seed)
+    cfg = network_config(arch, scenario.sim)
+    net = build_network(cfg)
+    if adjust is not None:
+        with torch.no_grad():
+            adjust(net)
+    payload = {
+        "arch": arch, "net_config": cfg.model_dump(mode="json"), "scenario": scenario.model_dump(mode="json"),
+        "train_config": {"arch": arch, "seed": seed}, "model": net.state_dict(),
+    }  # fmt: skip
+    save_checkpoint(folder / POLICY_FILE, payload)
+    return net

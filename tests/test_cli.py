@@ -115,3 +115,14 @@ def test_convert_help_says_it_unpickles(capsys):
         main(["checkpoint", "convert", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "the one command that unpickles an old file" in out and "convert only files you trust" in out
+
+
+@pytest.mark.parametrize("arch", ["lidar_nav", "height"])
+def test_simulate_runs_a_baseline_checkpoint(arch, tmp_path, capsys):
+    from hamron.sim.scenario import load_scenario
+    from tests.helpers import save_network_checkpoint
+
+    save_network_checkpoint(tmp_path / arch, arch, load_scenario("open_crossing"))
+    assert main(["simulate", "--scenario", "open_crossing", "--policy", str(tmp_path / arch), "--episodes", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["policy"] == str(tmp_path / arch) and out["robot_episodes"] == out["robots"]

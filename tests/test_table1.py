@@ -11,30 +11,27 @@ import torch
 
 from hamron.cli import main
 from hamron.evaluate import evaluate
-from hamron.policy.checkpoint import POLICY_FILE, save_checkpoint
-from hamron.policy.networks import build_network, network_config
 from hamron.policy.registry import load_policy
 from hamron.sim.scenario import load_scenario
 from hamron.table1 import HEADINGS, METRICS, ROWS, SEEDS, SETTINGS, checkpoint_dir
+from tests.helpers import save_network_checkpoint
 
 ARCH_OF = {"lidar_nav_1r": "lidar_nav", "height_1r": "height", "hamron_1r": "hamron", "hamron_3r": "hamron"}
 EPISODES = 2
+
+
+def drive_ahead(net) -> None:
+    """Untrained, but driving ahead at full speed: short episodes, different per seed."""
+    actor = [p for n, p in net.named_parameters() if n.startswith("actor")]
+    actor[-2].normal_(0.0, 0.3)
+    actor[-1].copy_(torch.tensor([3.0, 0.0]))  # the last layer's bias: tanh(3) = full speed ahead
 
 
 def make_checkpoints(root, rows=ROWS):
     sc = load_scenario("paper_default")
     for i, row in enumerate(rows):
         for s in SEEDS:
-            torch.manual_seed(100 * i + s)
-            arch = ARCH_OF[row.key]
-            cfg = network_config(arch, sc.sim)
-            net = build_network(cfg)
-            with torch.no_grad():  # untrained, but driving ahead at full speed: short episodes, different per seed
-                actor = [(n, p) for n, p in net.named_parameters() if n.startswith("actor")]
-                actor[-2][1].normal_(0.0, 0.3)
-                actor[-1][1].copy_(torch.tensor([3.0, 0.0]))  # the last layer's bias: tanh(3) = full speed ahead
-            payload = {"arch": arch, "net_config": cfg.model_dump(mode="json"), "scenario": sc.with_robots(row.trained_robots).model_dump(mode="json"), "train_config": {"arch": arch, "seed": s}, "model": net.state_dict()}
-            save_checkpoint(checkpoint_dir(root, row, s) / POLICY_FILE, payload)
+            save_network_checkpoint(checkpoint_dir(root, row, s), ARCH_OF[row.key], sc.with_robots(row.trained_robots), 100 * i + s, drive_ahead)
 
 
 def run_table1(*args) -> int:

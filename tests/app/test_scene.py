@@ -12,6 +12,7 @@ from hamron.policy.learned import LearnedPolicy
 from hamron.sim.lidar import lidar_points
 from hamron.sim.observation import node_trajectory
 from hamron.sim.scenario import Scenario, save_scenario
+from tests.helpers import save_network_checkpoint
 
 from .conftest import free_spot, ray_to, small_scenario
 
@@ -282,3 +283,30 @@ def test_gui_save_refuses_bad_names_and_shipped_ones(make_client, scenario_dir):
     saved = c.get("/api/scenarios/my_edit").json()
     assert saved["obstacles"]["fixed"] and saved["name"] == "my_edit"
     assert "my_edit" in gui.load_dd.options
+
+
+@pytest.mark.parametrize("arch", ["lidar_nav", "height"])
+def test_the_baselines_run_in_the_sandbox_and_height_draws_its_attention(arch, make_client, small_dir, workspace):
+    """A LiDAR-Nav or HEIGHT checkpoint is a policy like HAMRON's: listed, chosen, acting; HEIGHT's
+    robot-human attention is drawn as edges to what it detects, LiDAR-Nav (no nodes) draws none."""
+    save_network_checkpoint(workspace / "checkpoints" / f"{arch}_tiny", arch, small_scenario())
+    c = make_client("small")
+    assert f"{arch}_tiny" in c.get("/api/policies").json()["policies"]
+    assert c.post("/api/policy", json={"robot": "all", "policy": f"{arch}_tiny"}).status_code == 200
+    sb, scene = world(c)
+    scene.set_overlays(all_robots=True)
+    before = sb.state.robot_pos.copy()
+    c.post("/api/sim/step", json={"steps": 3})
+    assert not np.allclose(sb.state.robot_pos, before)
+    pol = sb.policies[f"{arch}_tiny"]
+    assert isinstance(pol, LearnedPolicy) and pol.name.startswith(f"{arch}:")
+    R, N = sb.sim.R, sb.sim.N
+    opac = scene.h["edges"].batched_opacities.reshape(R, N - 1)
+    mask = sb.obs.mask[0][:, 1:]
+    if arch == "lidar_nav":
+        assert pol.last_attention is None and not sb.learned.any()
+        assert (scene.h["edges"].batched_scales == 0).all()  # nothing drawn
+    else:
+        assert sb.learned.all() and mask.any()
+        np.testing.assert_array_equal(opac == 1.0, mask)  # every detected node is attended
+        np.testing.assert_allclose(pol.last_attention[:, 1:].sum(-1)[mask.any(-1)], 1.0, atol=1e-5)
