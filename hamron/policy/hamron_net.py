@@ -37,8 +37,8 @@ Choices the paper leaves open, and ours:
   unclipped sample (as CleanRL does). ``"linear"`` leaves the mean unbounded.
   The log-std is a learned, state-independent vector ``[2]``.
 - **GRU.** Our own cell (:class:`~hamron.policy.layers.GRUCore`) with the same equations as
-  :class:`torch.nn.GRUCell`, so that the input projection of a whole sequence runs as one matmul over T*B and only the hidden-state
-  projection is sequential.
+  :class:`torch.nn.GRUCell`, so that the input projection of a whole sequence runs as one
+  matmul over T*B and only the hidden-state projection is sequential.
 
 Speed (the PPO update dominates training; see ``bench/net_bench.py``): the encoders run once over
 all T*B samples; the 1D convs run channels-last; attention scores are laid out with keys on dim 1
