@@ -121,8 +121,11 @@ class SweepSpec(BaseModel):
         configuration TrainConfig refuses, a setting ``hamron train`` cannot be given, or a run
         name that breaks the run-name rule."""
         out = []
-        for config_name, (where, note, fields) in self.configurations().items():
-            for seed in self.seeds:
+        # Seed by seed, every configuration within each: the first seed of every configuration
+        # is trained first, so a partial sweep already compares them all.
+        configurations = self.configurations()
+        for seed in self.seeds:
+            for config_name, (where, note, fields) in configurations.items():
                 cfg = _validated(where, fields | {"seed": seed}, note)
                 train_args(cfg, where, note)  # every setting must be one hamron train takes
                 name = run_name(self.name, config_name, seed)
@@ -134,7 +137,7 @@ class SweepSpec(BaseModel):
         return out
 
     def runs(self, runs_dir: Path | str) -> list[SweepRun]:
-        """The sweep's runs in ``runs_dir``, configuration by configuration, seed by seed."""
+        """The sweep's runs in ``runs_dir``, seed by seed, configuration by configuration."""
         out = []
         for config_name, seed, cfg in self._expand():
             name = run_name(self.name, config_name, seed)

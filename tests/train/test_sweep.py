@@ -32,7 +32,7 @@ SPEC = {
     "configs": {"a": {"learning_rate": 5e-4}, "b": {"num_envs": 2}},
     "seeds": [0, 1],
 }
-NAMES = ["tiny_a_s0", "tiny_a_s1", "tiny_b_s0", "tiny_b_s1"]
+NAMES = ["tiny_a_s0", "tiny_b_s0", "tiny_a_s1", "tiny_b_s1"]  # seed by seed
 
 
 def write_spec(path: Path, spec: dict) -> Path:
@@ -45,9 +45,9 @@ def test_spec_expands_configurations_and_seeds_into_run_folders():
     runs = SweepSpec.model_validate(
         SPEC | {"configs": SPEC["configs"] | {"c": {"num_envs": 8, "workers": 2, "threads": 2}}}
     ).runs("out")
-    assert [r.name for r in runs] == [*NAMES, "tiny_c_s0", "tiny_c_s1"]
-    assert [str(r.run_dir) for r in runs[:2]] == ["out/tiny_a_s0", "out/tiny_a_s1"]
-    a0, b1, c0 = runs[0], runs[3], runs[4]
+    assert [r.name for r in runs] == ["tiny_a_s0", "tiny_b_s0", "tiny_c_s0", "tiny_a_s1", "tiny_b_s1", "tiny_c_s1"]
+    assert [str(r.run_dir) for r in runs[:2]] == ["out/tiny_a_s0", "out/tiny_b_s0"]
+    a0, b1, c0 = runs[0], runs[4], runs[2]
     assert (a0.config.learning_rate, a0.config.num_envs, a0.config.seed) == (5e-4, 4, 0)
     assert (b1.config.num_envs, b1.config.seed, b1.config.learning_rate) == (2, 1, 8e-4)  # the default
     assert (a0.cpus, c0.cpus) == (1, 4)  # workers x threads
@@ -147,10 +147,6 @@ def test_spec_files_toml_and_bad_ones(tmp_path):
 
 
 def test_the_table1_spec():
-    from hamron.train.config import TrainConfig
-
-    if "arch" not in TrainConfig.model_fields:
-        pytest.skip("sweeps/table1.toml names TrainConfig.arch, which this tree does not have yet")
     runs = load_sweep_spec(REPO / "sweeps" / "table1.toml").runs("runs")
     assert (
         len(runs) == 12 and runs[0].name == "table1_hamron_1r_s0" and str(runs[0].run_dir) == "runs/table1_hamron_1r_s0"
