@@ -42,7 +42,7 @@ TRAINING_PLOTS = (
     ("Episodic return", ("charts/episodic_return",)),
     ("SPS (robot-steps/s)", ("charts/SPS",)),
     ("Reward terms (per robot-step)", tuple(f"{REWARD}/{t}" for t in REWARD_TERM_NAMES)),
-    ("Intrusion ratio (%)", ("charts/intrusion_ratio",)),
+    ("Intrusion ratio (%)", ("charts/intrusion_ratio", "charts/intrusion_ratio_pred")),
 )  # fmt: skip
 LOSSES = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm", "explained_variance")
 LOSSES_ROOT = "losses"

@@ -381,6 +381,7 @@ class Trainer:
             stats.update({
                 "charts/success_rate": m["success"].mean, "charts/collision_rate": m["collision"].mean,
                 "charts/timeout_rate": m["timeout"].mean, "charts/intrusion_ratio": m["intrusion_ratio"].mean,
+                "charts/intrusion_ratio_pred": m["intrusion_ratio_pred"].mean,
                 "charts/collision_human_rate": m["collision_human"].mean, "charts/collision_robot_rate": m["collision_robot"].mean,
                 "charts/collision_obstacle_rate": m["collision_obstacle"].mean, "charts/collision_wall_rate": m["collision_wall"].mean,
                 "charts/episodic_return": float(np.mean(returns)), "charts/episodes": float(len(log)),

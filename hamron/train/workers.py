@@ -49,7 +49,7 @@ START_TIMEOUT = datetime.timedelta(seconds=120)  # for the workers to import tor
 
 # Rollout statistics that are means over the episodes that ended: merged weighted by episodes.
 EPISODE_MEANS = frozenset({
-    "charts/success_rate", "charts/collision_rate", "charts/timeout_rate", "charts/intrusion_ratio",
+    "charts/success_rate", "charts/collision_rate", "charts/timeout_rate", "charts/intrusion_ratio", "charts/intrusion_ratio_pred",
     "charts/collision_human_rate", "charts/collision_robot_rate", "charts/collision_obstacle_rate",
     "charts/collision_wall_rate", "charts/episodic_return",
 })  # fmt: skip
