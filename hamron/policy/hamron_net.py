@@ -50,36 +50,25 @@ select's backward zero-fills the whole source tensor). The defaults are sized fo
 from __future__ import annotations
 
 import math
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import Tensor, nn
 
-from hamron.policy.layers import GRUCore, LidarEncoder, NetOutput, StateEncoder, layer, squashed_mean
-from hamron.sim.config import SimConfig
-from hamron.sim.observation import NODE_RADIUS, NODE_TRAJ_START, node_dim
+from hamron.policy.layers import GRUCore, LidarEncoder, NetConfig, NetOutput, StateEncoder, layer, squashed_mean
+from hamron.sim.observation import NODE_RADIUS, NODE_TRAJ_START
 
 # --------------------------------------------------------------------------------------------
 # Config
 # --------------------------------------------------------------------------------------------
 
 
-class HamronNetConfig(BaseModel):
+class HamronNetConfig(NetConfig):
     """Sizes and input scales of :class:`HamronNet`. Lean defaults (~0.2M parameters) so that a
     PPO update is fast on a 2-core CPU (``bench/net_bench.py`` times other sizes with ``--set``). Build it from a simulator config with :meth:`from_sim`."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # NaN or inf is refused by name
-
-    # Inputs (match the simulator; see from_sim).
-    num_rays: int = Field(230, ge=1, description="LiDAR rays per scan (input width).")
     node_dim: int = Field(16, ge=NODE_TRAJ_START + 2, description="Node feature width F.")
-    lidar_max_range: float = Field(6.0, gt=0, description="LiDAR max range (m); ranges are divided by it.")
-    distance_scale: float = Field(
-        6.0, gt=0, description="Lengths (goal, positions, node trajectories, radii) are divided by it (m)."
-    )
-    speed_scale: float = Field(1.0, gt=0, description="Speeds (velocity, preferred speed) are divided by it (m/s).")
 
     # LiDAR encoder: 4 conv layers, multi-scale kernels, strides shrink the scan.
     lidar_channels: tuple[int, int, int, int] = Field((8, 16, 32, 32), description="Conv output channels.")
@@ -105,22 +94,6 @@ class HamronNetConfig(BaseModel):
     # Recurrent core and heads.
     gru_hidden: int = Field(128, ge=1, description="GRU hidden size H.")
     head_hidden: int = Field(64, ge=1, description="Hidden width of the actor and critic MLPs.")
-    mean_squash: Literal["tanh", "linear"] = Field(
-        "tanh", description="'tanh': mean = pref_speed * tanh(raw); 'linear': mean = raw (clip downstream)."
-    )
-    log_std_init: float = Field(-0.5, description="Initial log-std of the Gaussian over (vx, vy) (log m/s).")
-
-    @classmethod
-    def from_sim(cls, sim: SimConfig, **overrides) -> HamronNetConfig:
-        """Input widths and scales from the simulator; any field can be overridden."""
-        base = dict(
-            num_rays=sim.lidar.num_rays,
-            node_dim=node_dim(sim.detection.horizon),
-            lidar_max_range=sim.lidar.max_range,
-            distance_scale=sim.detection.max_range,
-            speed_scale=sim.robot.pref_speed,
-        )
-        return cls(**(base | overrides))
 
 
 def sample_gumbel(shape, generator: torch.Generator | None = None, device=None) -> Tensor:
@@ -151,14 +124,7 @@ class HamronNet(nn.Module):
         D, heads = cfg.node_embed, cfg.gat_heads
         self.heads, self.dh = heads, D // heads
 
-        self.lidar_enc = LidarEncoder(
-            cfg.num_rays,
-            cfg.lidar_max_range,
-            cfg.lidar_channels,
-            cfg.lidar_kernels,
-            cfg.lidar_strides,
-            cfg.lidar_features,
-        )
+        self.lidar_enc = LidarEncoder.of(cfg)
         self.state_enc = StateEncoder(cfg.distance_scale, cfg.speed_scale, (cfg.state_hidden, cfg.state_features))
 
         # Node input: type one-hot, radius, trajectory (scaled), plus |p0| (scaled).

@@ -31,30 +31,22 @@ Choices, and why:
 from __future__ import annotations
 
 import math
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import Tensor, nn
 
-from hamron.policy.layers import GRUCore, LidarEncoder, NetOutput, StateEncoder, layer, squashed_mean
-from hamron.sim.config import SimConfig
-from hamron.sim.observation import NODE_TRAJ_START, node_dim
+from hamron.policy.layers import GRUCore, LidarEncoder, NetConfig, NetOutput, StateEncoder, layer, squashed_mean
+from hamron.sim.observation import NODE_TRAJ_START
 
 MASKED = -1e9  # a finite score for masked keys: an agent that detects nothing gets no NaN
 
 
-class HeightConfig(BaseModel):
+class HeightConfig(NetConfig):
     """Sizes and input scales of :class:`HeightNet`."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    num_rays: int = Field(230, ge=1, description="LiDAR rays per scan (input width).")
     node_dim: int = Field(16, ge=NODE_TRAJ_START + 4, description="Node feature width F (needs p0 and p1).")
-    lidar_max_range: float = Field(6.0, gt=0, description="LiDAR max range (m).")
-    distance_scale: float = Field(6.0, gt=0, description="Lengths are divided by it (m).")
-    speed_scale: float = Field(1.0, gt=0, description="Speeds are divided by it (m/s).")
     dt: float = Field(0.25, gt=0, description="Time step of the detector's prediction (s): velocity = (p1 - p0) / dt.")
 
     robot_embed: int = Field(64, ge=1, description="Robot-state embedding width.")
@@ -68,20 +60,6 @@ class HeightConfig(BaseModel):
     lidar_features: int = Field(64, ge=1, description="LiDAR embedding width.")
     gru_hidden: int = Field(128, ge=1, description="GRU hidden size (also the width of the layer before it).")
     head_hidden: int = Field(256, ge=1, description="Width of the actor's and the critic's two tanh layers.")
-    mean_squash: Literal["tanh", "linear"] = Field("tanh", description="As HamronNetConfig.mean_squash.")
-    log_std_init: float = Field(-0.5, description="Initial log-std of the Gaussian over (vx, vy) (log m/s).")
-
-    @classmethod
-    def from_sim(cls, sim: SimConfig, **overrides) -> HeightConfig:
-        base = dict(
-            num_rays=sim.lidar.num_rays,
-            node_dim=node_dim(sim.detection.horizon),
-            lidar_max_range=sim.lidar.max_range,
-            distance_scale=sim.detection.max_range,
-            speed_scale=sim.robot.pref_speed,
-            dt=sim.dt,
-        )
-        return cls(**(base | overrides))
 
 
 def tanh_mlp(i: int, hidden: int, out: int, gain: float) -> nn.Sequential:

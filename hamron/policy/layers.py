@@ -11,13 +11,46 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import torch
 import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
 
-from hamron.sim.observation import STATE_DIM, STATE_FIELDS, S
+from hamron.sim.config import SimConfig
+from hamron.sim.observation import STATE_DIM, STATE_FIELDS, S, node_dim
+
+
+class NetConfig(BaseModel):
+    """What every network's config holds: the input widths and scales that must match the
+    simulator (:meth:`from_sim` fills them) and the Gaussian head's settings. Each architecture's
+    config adds its layer sizes."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # NaN or inf is refused by name
+
+    num_rays: int = Field(230, ge=1, description="LiDAR rays per scan (input width).")
+    lidar_max_range: float = Field(6.0, gt=0, description="LiDAR max range (m); ranges are divided by it.")
+    distance_scale: float = Field(6.0, gt=0, description="Lengths (goal, positions, node trajectories, radii) are divided by it (m).")
+    speed_scale: float = Field(1.0, gt=0, description="Speeds (velocity, preferred speed) are divided by it (m/s).")
+    mean_squash: Literal["tanh", "linear"] = Field(
+        "tanh", description="'tanh': mean = pref_speed * tanh(raw); 'linear': mean = raw (clip downstream)."
+    )
+    log_std_init: float = Field(-0.5, description="Initial log-std of the Gaussian over (vx, vy) (log m/s).")
+
+    @classmethod
+    def from_sim(cls, sim: SimConfig, **overrides):
+        """Input widths and scales from the simulator (those of them this config has: ``node_dim``
+        and ``dt`` too where it reads nodes); any field can be overridden."""
+        inputs = dict(
+            num_rays=sim.lidar.num_rays,
+            node_dim=node_dim(sim.detection.horizon),
+            lidar_max_range=sim.lidar.max_range,
+            distance_scale=sim.detection.max_range,
+            speed_scale=sim.robot.pref_speed,
+            dt=sim.dt,
+        )
+        return cls(**({k: v for k, v in inputs.items() if k in cls.model_fields} | overrides))
 
 
 class NetOutput(NamedTuple):
@@ -88,6 +121,12 @@ class LidarEncoder(nn.Module):
         self.convs = nn.ModuleList(convs).to(memory_format=torch.channels_last)
         self.out_len = length
         self.out = layer(c_in * length, features)
+
+    @classmethod
+    def of(cls, cfg) -> LidarEncoder:
+        """The encoder a config's ``lidar_channels``, ``lidar_kernels``, ``lidar_strides`` and
+        ``lidar_features`` describe (one scan)."""
+        return cls(cfg.num_rays, cfg.lidar_max_range, cfg.lidar_channels, cfg.lidar_kernels, cfg.lidar_strides, cfg.lidar_features)
 
     def forward(self, lidar: Tensor) -> Tensor:
         """``lidar [M, n_rays]`` (one scan) or ``[M, C, n_rays]``."""

@@ -23,47 +23,26 @@ Choices, and why:
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import Tensor, nn
 
-from hamron.policy.layers import LidarEncoder, NetOutput, layer, squashed_mean
-from hamron.sim.config import SimConfig
+from hamron.policy.layers import LidarEncoder, NetConfig, NetOutput, layer, squashed_mean
 from hamron.sim.observation import S
 
 SCANS = 3  # scans stacked: the current one and the two before
 GOAL_VEL = [S["goal_x"], S["goal_y"], S["vel_x"], S["vel_y"]]
 
 
-class LidarNavConfig(BaseModel):
+class LidarNavConfig(NetConfig):
     """Sizes and input scales of :class:`LidarNavNet` (Fan et al.'s layer sizes)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    num_rays: int = Field(230, ge=1, description="LiDAR rays per scan (input width).")
-    lidar_max_range: float = Field(6.0, gt=0, description="LiDAR max range (m); ranges are divided by it.")
-    distance_scale: float = Field(6.0, gt=0, description="The goal's coordinates are divided by it (m).")
-    speed_scale: float = Field(1.0, gt=0, description="Velocities are divided by it (m/s).")
     conv_channels: tuple[int, int] = Field((32, 32), description="Filters of the two 1D convs.")
     conv_kernels: tuple[int, int] = Field((5, 3), description="Kernel sizes of the two convs.")
     conv_strides: tuple[int, int] = Field((2, 2), description="Strides of the two convs.")
     scan_features: int = Field(256, ge=1, description="Width of the layer after the convs.")
     hidden: int = Field(128, ge=1, description="Width of the layer that joins the scans with the goal and velocity.")
-    mean_squash: Literal["tanh", "linear"] = Field("tanh", description="As HamronNetConfig.mean_squash.")
-    log_std_init: float = Field(-0.5, description="Initial log-std of the Gaussian over (vx, vy) (log m/s).")
-
-    @classmethod
-    def from_sim(cls, sim: SimConfig, **overrides) -> LidarNavConfig:
-        base = dict(
-            num_rays=sim.lidar.num_rays,
-            lidar_max_range=sim.lidar.max_range,
-            distance_scale=sim.detection.max_range,
-            speed_scale=sim.robot.pref_speed,
-        )
-        return cls(**(base | overrides))
 
 
 class LidarNavNet(nn.Module):

@@ -164,14 +164,7 @@ def intrusion_percent(intrusions: np.ndarray, steps: np.ndarray) -> np.ndarray:
     return 100.0 * intrusions / np.maximum(steps, 1)
 
 
-def samples(
-    outcome: np.ndarray,
-    steps: np.ndarray,
-    length: np.ndarray,
-    intrusions: np.ndarray,
-    intrusions_pred: np.ndarray,
-    dt: float,
-) -> dict[str, np.ndarray]:
+def samples(outcome: np.ndarray, steps: np.ndarray, length: np.ndarray, intrusions: np.ndarray, intrusions_pred: np.ndarray, dt: float) -> dict[str, np.ndarray]:
     """The per-robot-episode values each mean figure (``MEANS``) averages: arrays [n] or, for
     the figures over successes only, [successes]."""
     ok = outcome == SUCCESS
@@ -184,14 +177,7 @@ def samples(
     }
 
 
-def summarize(
-    outcome: np.ndarray,
-    steps: np.ndarray,
-    length: np.ndarray,
-    intrusions: np.ndarray,
-    intrusions_pred: np.ndarray,
-    dt: float,
-) -> dict[str, Metric]:
+def summarize(outcome: np.ndarray, steps: np.ndarray, length: np.ndarray, intrusions: np.ndarray, intrusions_pred: np.ndarray, dt: float) -> dict[str, Metric]:
     """Every figure (``RATES`` then ``MEANS``) of robot-episodes given as arrays [n]."""
     n = len(outcome)
     out = {name: wilson(count, n) for name, count in outcome_counts(outcome).items()}
