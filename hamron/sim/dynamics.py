@@ -42,7 +42,8 @@ class Motion(NamedTuple):
 class AdvanceParams(NamedTuple):
     n_obstacles: int  # circle bodies [0, n_obstacles) are obstacles,
     n_humans: int  # then humans,
-    n_circles: int  # then robots up to n_circles; a hit index past them is a wall
+    n_circles: int  # then robots up to n_circles; a hit index past them is a segment:
+    n_walls: int  # n_walls walls, then polygon edges (an obstacle collision)
     dt: float  # time step (s)
     max_steps: int  # episode length (steps)
 
@@ -117,7 +118,7 @@ def _advance_env(e, motion, params, st, out):
     """Environment e; the bundles come as plain tuples (``hamron.sim.bundle``)."""
     motion, params, st, out = Motion(*motion), AdvanceParams(*params), AdvanceState(*st), Outcomes(*out)
     v, toi, hit = motion.velocity, motion.toi, motion.hit
-    n_obst, n_hum, n_circ = params.n_obstacles, params.n_humans, params.n_circles
+    n_obst, n_hum, n_circ, n_walls = params.n_obstacles, params.n_humans, params.n_circles, params.n_walls
     dt, max_steps = params.dt, params.max_steps
     pos, vel, yaw, goal, radius, active = st.pos, st.vel, st.yaw, st.goal, st.radius, st.active
     goal_dist, ep_steps, ep_length = st.goal_dist, st.ep_steps, st.ep_length
@@ -153,8 +154,10 @@ def _advance_env(e, motion, params, st, out):
                 outcome[e, i] = COLLISION_HUMAN
             elif h < n_circ:
                 outcome[e, i] = COLLISION_ROBOT
-            else:
+            elif h < n_circ + n_walls:
                 outcome[e, i] = COLLISION_WALL
+            else:  # a polygon's edge
+                outcome[e, i] = COLLISION_OBSTACLE
         pos[e, i, 0] += frac * dx
         pos[e, i, 1] += frac * dy
         ep_length[e, i] += frac * norm(dx, dy)

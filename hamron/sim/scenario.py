@@ -2,7 +2,10 @@
 
 A scenario describes the world (arena, walls, obstacles, humans, robots) and may override the
 simulator settings (``sim``). Each entity group lists *fixed* entities and/or asks for *random*
-ones drawn at every reset (the paper's default scenario is all random). Unknown keys are refused,
+ones drawn at every reset (the paper's default scenario is all random). Obstacles are circles
+(``obstacles.fixed``, ``obstacles.random``) and polygons: ``obstacles.polygons`` lists
+``{"polygon": [[x, y], ...]}`` and ``{"box": {"center", "size", "yaw"}}`` entries, and
+``obstacles.random_boxes`` asks for boxes drawn at every reset. Unknown keys are refused,
 so a misspelt key fails loudly. Coordinates are world-frame metres, origin at the arena centre.
 Every number is finite (NaN and infinities are refused with the field's name) and bounded, so
 the world checks below compare real numbers and never overflow, and a reset stays affordable.
@@ -15,18 +18,21 @@ import math
 import os
 import re
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+import numpy as np
+import shapely
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, model_validator
 
 from hamron.files import atomic_write_text
 from hamron.sim.config import SimConfig
-from hamron.sim.geometry import point_segment_distance
+from hamron.sim.shapes import StaticMap, box_vertices, polygon_problem, ring_ccw
 from hamron.workspace import Workspace, scenario_entries
 
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 MAX_ARENA = 200.0  # m
-MAX_PER_GROUP = 256  # walls, obstacles, humans or robots, fixed and random together
+MAX_PER_GROUP = 256  # walls, obstacles (circles and polygons), humans or robots, fixed and random together
+MAX_VERTICES = 64  # corners of one polygon obstacle
 
 Vec2 = tuple[float, float]
 
@@ -64,9 +70,76 @@ class RandomObstacles(_Strict):
         return self
 
 
+Size = Annotated[float, Field(gt=0, le=MAX_ARENA)]
+
+
+class PolygonObstacle(_Strict):
+    polygon: list[Vec2] = Field(
+        min_length=3, max_length=MAX_VERTICES,
+        description="Corners (m) in order around a simple polygon, either way round; the last joins the first.",
+    )  # fmt: skip
+
+    @model_validator(mode="after")
+    def _simple(self) -> PolygonObstacle:
+        problem = polygon_problem(self.polygon)
+        if problem:
+            raise ValueError(problem)
+        return self
+
+    def vertices(self) -> np.ndarray:
+        """The corners ``[k, 2]``, counter-clockwise (m)."""
+        return ring_ccw(self.polygon)
+
+
+class Box(_Strict):
+    center: Vec2 = Field(description="Centre (m).")
+    size: tuple[Size, Size] = Field(description="Width and height (m), along the box's own x and y.")
+    yaw: float = Field(0.0, ge=-2 * math.pi, le=2 * math.pi, description="Turn of the box's x axis from the world's (rad).")
+
+
+class BoxObstacle(_Strict):
+    box: Box
+
+    def vertices(self) -> np.ndarray:
+        """The 4 corners ``[4, 2]``, counter-clockwise (m)."""
+        return box_vertices(self.box.center, self.box.size, self.box.yaw)
+
+
+def _shape_kind(v: Any) -> str | None:
+    if isinstance(v, dict):
+        return "polygon" if "polygon" in v else "box" if "box" in v else None
+    return "polygon" if isinstance(v, PolygonObstacle) else "box" if isinstance(v, BoxObstacle) else None
+
+
+Shape = Annotated[
+    Annotated[PolygonObstacle, Tag("polygon")] | Annotated[BoxObstacle, Tag("box")],
+    Discriminator(
+        _shape_kind, custom_error_type="shape",
+        custom_error_message='a polygon obstacle is {"polygon": [[x, y], ...]} or {"box": {"center": [x, y], "size": [w, h], "yaw": rad}}',
+    ),
+]  # fmt: skip
+
+
+class RandomBoxes(_Strict):
+    count: int = Field(0, ge=0, le=MAX_PER_GROUP, description="Number of boxes drawn at random at each reset.")
+    size_min: tuple[Size, Size] = Field((0.4, 0.4), description="Smallest width and height (m).")
+    size_max: tuple[Size, Size] = Field((1.2, 1.2), description="Largest width and height (m).")
+
+    @model_validator(mode="after")
+    def _range(self) -> RandomBoxes:
+        if self.size_max[0] < self.size_min[0] or self.size_max[1] < self.size_min[1]:
+            raise ValueError("size_max must be >= size_min (width and height)")
+        return self
+
+
 class Obstacles(_Strict):
     fixed: list[Obstacle] = Field(default_factory=list, max_length=MAX_PER_GROUP)
     random: RandomObstacles = Field(default_factory=RandomObstacles)
+    polygons: list[Shape] = Field(
+        default_factory=list, max_length=MAX_PER_GROUP,
+        description='Polygon obstacles: {"polygon": [[x, y], ...]} or {"box": {"center": [x, y], "size": [w, h], "yaw": rad}}.',
+    )  # fmt: skip
+    random_boxes: RandomBoxes = Field(default_factory=RandomBoxes, description="Boxes drawn at random at each reset (random yaw).")
 
 
 class Agent(_Strict):
@@ -114,7 +187,27 @@ class Scenario(_Strict):
 
     @property
     def num_obstacles(self) -> int:
+        """Circular obstacles, fixed and random (the polygons are counted by ``num_polygons``)."""
         return len(self.obstacles.fixed) + self.obstacles.random.count
+
+    @property
+    def num_polygons(self) -> int:
+        """Polygon obstacles: the fixed polygons and boxes, then the random boxes."""
+        return len(self.obstacles.polygons) + self.obstacles.random_boxes.count
+
+    def polygon_vertices(self) -> list[np.ndarray]:
+        """The fixed polygon obstacles' corners, each ``[k, 2]`` counter-clockwise (m), in the
+        order of ``obstacles.polygons`` (a box's 4 corners as ``shapes.box_vertices``)."""
+        return [p.vertices() for p in self.obstacles.polygons]
+
+    def static_map(self) -> StaticMap:
+        """The fixed static world as shapely geometry: border and scenario walls, fixed circles
+        and fixed polygons (``Simulator.static_map`` gives a reset's, random ones included)."""
+        half = self.arena_size / 2
+        c = [(-half, -half), (half, -half), (half, half), (-half, half)]
+        walls = [[*c[k], *c[(k + 1) % 4]] for k in range(4)] + [[*w.start, *w.end] for w in self.walls]
+        circles = [(o.x, o.y, o.radius) for o in self.obstacles.fixed]
+        return StaticMap.from_arrays(half, np.array(walls), np.array(circles).reshape(-1, 3), self.polygon_vertices())
 
     @model_validator(mode="after")
     def _check_world(self) -> Scenario:
@@ -122,7 +215,8 @@ class Scenario(_Strict):
             raise ValueError(f"name {self.name!r}: use 1-64 letters, digits, '_' or '-'")
         if self.num_robots < 1:
             raise ValueError("robots: a scenario needs at least one robot (fixed or count)")
-        for group, n in (("obstacles", self.num_obstacles), ("humans", self.num_humans), ("robots", self.num_robots)):
+        n_obstacles = self.num_obstacles + self.num_polygons
+        for group, n in (("obstacles", n_obstacles), ("humans", self.num_humans), ("robots", self.num_robots)):
             if n > MAX_PER_GROUP:
                 raise ValueError(f"{group}: {n} fixed and random together, more than {MAX_PER_GROUP}")
         half = self.arena_size / 2
@@ -137,19 +231,32 @@ class Scenario(_Strict):
             inside(w.end, 0.0, f"walls[{i}].end")
         for i, o in enumerate(self.obstacles.fixed):
             inside((o.x, o.y), 0.0, f"obstacles.fixed[{i}]")
+        polygons = self.polygon_vertices()
+        for i, (shape, v) in enumerate(zip(self.obstacles.polygons, polygons, strict=True)):
+            if isinstance(shape, PolygonObstacle):
+                for k, p in enumerate(shape.polygon):
+                    inside(p, 0.0, f"obstacles.polygons[{i}].polygon[{k}]")
+            else:
+                for k, p in enumerate(v):
+                    inside((round(float(p[0]), 9), round(float(p[1]), 9)), 0.0, f"obstacles.polygons[{i}].box corner {k}")
         points: list[tuple[str, Vec2, float]] = []
         for group, radius in (("humans", hr), ("robots", rr)):
             for i, a in enumerate(getattr(self, group).fixed):
                 inside(a.start, radius, f"{group}.fixed[{i}].start")
                 inside(a.goal, radius, f"{group}.fixed[{i}].goal")
                 points += [(f"{group}.fixed[{i}].start", a.start, radius), (f"{group}.fixed[{i}].goal", a.goal, radius)]
-        for where, p, radius in points:
+        # shapely's distances, one matrix each: points x walls and points x polygons (0 inside)
+        xy = np.array([p for _, p, _ in points], np.float64).reshape(-1, 2)
+        wall_d = shapely.distance(shapely.points(xy)[:, None], self.static_map().walls[None, 4:])
+        poly_d = shapely.distance(shapely.points(xy)[:, None], np.array([shapely.Polygon(v) for v in polygons] or [], object)[None])
+        for n, (where, p, radius) in enumerate(points):
             for j, o in enumerate(self.obstacles.fixed):
                 if math.dist(p, (o.x, o.y)) < o.radius + radius:
                     raise ValueError(f"{where} {tuple(p)} is inside obstacles.fixed[{j}] (or touches it)")
-            for j, w in enumerate(self.walls):
-                if point_segment_distance(*p, *w.start, *w.end) < radius:
-                    raise ValueError(f"{where} {tuple(p)} touches walls[{j}]")
+            for j in np.flatnonzero(poly_d[n] < radius)[:1]:
+                raise ValueError(f"{where} {tuple(p)} is inside obstacles.polygons[{j}] (or touches it)")
+            for j in np.flatnonzero(wall_d[n] < radius)[:1]:
+                raise ValueError(f"{where} {tuple(p)} touches walls[{j}]")
         starts = [(f"robots.fixed[{i}].start", a.start) for i, a in enumerate(self.robots.fixed)]
         starts += [(f"humans.fixed[{i}].start", a.start) for i, a in enumerate(self.humans.fixed)]
         for i in range(len(starts)):
@@ -158,10 +265,13 @@ class Scenario(_Strict):
                     raise ValueError(f"{starts[i][0]} overlaps {starts[j][0]}")
         # A cheap feasibility bound for random generation: the bodies to place (with clearance)
         # must not need more than half of the free area, or rejection sampling would stall.
-        ro = self.obstacles.random
+        ro, rb = self.obstacles.random, self.obstacles.random_boxes
         need = ro.count * math.pi * (ro.radius_max + 0.1) ** 2
+        need += rb.count * (rb.size_max[0] + 0.2) * (rb.size_max[1] + 0.2)
         need += (self.humans.count + self.robots.count) * 2 * math.pi * (max(rr, hr) + 0.1) ** 2
         free = self.arena_size**2 - sum(math.pi * o.radius**2 for o in self.obstacles.fixed)
+        if polygons:
+            free -= shapely.union_all([shapely.Polygon(v) for v in polygons]).area
         if need > 0.5 * free:
             raise ValueError(
                 f"too crowded: the random obstacles, humans and robots need about {need:.1f} m^2"
@@ -169,6 +279,8 @@ class Scenario(_Strict):
             )
         if ro.radius_max * 2 >= self.arena_size:
             raise ValueError("obstacles.random.radius_max is too large for the arena")
+        if math.hypot(*rb.size_max) >= self.arena_size:
+            raise ValueError("obstacles.random_boxes.size_max is too large for the arena (its diagonal)")
         return self
 
     def with_robots(self, n: int) -> Scenario:

@@ -34,11 +34,13 @@ from hamron.sim.dynamics import AdvanceParams, AdvanceState, Motion, Outcomes, a
 from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
 from hamron.sim.observation import STATE_DIM, Observation, lidar_angles, node_dim
 from hamron.sim.scenario import Scenario
+from hamron.sim.shapes import StaticMap, ring_edges
 from hamron.sim.social_force import Crowd, Surroundings, social_force_params, social_force_velocity
 from hamron.sim.spawn import (
     CIRCLE_MARGIN,
     HUMAN_MODES,
     MARGIN,
+    BoxDraw,
     GenerationError,
     HumanMotion,
     Humans,
@@ -49,6 +51,7 @@ from hamron.sim.spawn import (
     Robots,
     SpawnRules,
     refresh_human_goals,
+    spawn_boxes,
     spawn_humans,
     spawn_obstacles,
     spawn_robots,
@@ -103,9 +106,22 @@ class Simulator:
         self.N = self.R + self.H
         self.C = self.O + self.H + self.R  # circle bodies: obstacles, humans, robots
         self.half = scenario.arena_size / 2
+        # Segments the kernels see, [S, 4]: the 4 borders and the scenario's walls (n_walls), then
+        # each polygon obstacle's edges (fixed polygons and boxes, then 4 per random box, whose
+        # rows every reset fills); polygon g is rows polygon_offsets[g]:polygon_offsets[g + 1].
         extra = [[*w.start, *w.end] for w in scenario.walls]
-        self.walls = np.concatenate([border_walls(self.half), np.array(extra, dtype=np.float64).reshape(-1, 4)])
-        self.W = len(self.walls)
+        fixed_edges = [ring_edges(v) for v in scenario.polygon_vertices()]
+        self.n_walls = 4 + len(extra)
+        self.n_fixed_polygons = len(fixed_edges)
+        self.n_boxes = scenario.obstacles.random_boxes.count
+        sizes = [len(e) for e in fixed_edges] + [4] * self.n_boxes
+        self.polygon_offsets = self.n_walls + np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)  # [G + 1]
+        self.G = len(sizes)
+        self.walls = np.concatenate(
+            [border_walls(self.half), np.array(extra, dtype=np.float64).reshape(-1, 4), *fixed_edges,
+             np.zeros((4 * self.n_boxes, 4))]
+        )  # fmt: skip
+        self.W = len(self.walls)  # S: walls and polygon edges
         lid = self.cfg.lidar
         self.ray_angles = lidar_angles(lid.fov_deg, lid.num_rays)
         self.node_dim = node_dim(self.cfg.detection.horizon)
@@ -127,8 +143,9 @@ class Simulator:
             intrusion_distance=float(cfg.reward.intrusion_distance),
         )  # fmt: skip
         self.advance_params = AdvanceParams(
-            n_obstacles=self.O, n_humans=self.H, n_circles=self.C, dt=float(cfg.dt), max_steps=int(cfg.max_steps)
-        )
+            n_obstacles=self.O, n_humans=self.H, n_circles=self.C, n_walls=self.n_walls, dt=float(cfg.dt),
+            max_steps=int(cfg.max_steps),
+        )  # fmt: skip
         self.human_motion = HumanMotion(
             mode=HUMAN_MODES[scenario.humans.mode], n_fixed=self.n_fixed_humans, inset=CIRCLE_MARGIN,
             goal_tolerance=float(cfg.human.goal_tolerance),
@@ -213,17 +230,26 @@ class Simulator:
             if not ok.all():
                 reasons.append(why)
 
-        # Obstacles: fixed ones, then random ones clear of walls, fixed agents and each other.
+        # Obstacles: fixed ones, then random boxes and random circles, clear of walls, fixed
+        # agents and each other (the boxes first: the bigger bodies find room more easily).
         for k, o in enumerate(sc.obstacles.fixed):
             st.obstacles[envs, k] = (o.x, o.y, o.radius)
         keep_clear = [(*a.start, rr) for a in sc.robots.fixed] + [(*a.goal, rr) for a in sc.robots.fixed]
         keep_clear += [(*a.start, hr) for a in sc.humans.fixed] + [(*a.goal, hr) for a in sc.humans.fixed]
-        ro = sc.obstacles.random
+        ro, rb = sc.obstacles.random, sc.obstacles.random_boxes
         layout = self._layout(st)
+        keep_clear = np.array(keep_clear, np.float64).reshape(-1, 3)
+        if self.n_boxes:  # (no draw at all without boxes: the random stream stays as it was)
+            boxes = BoxDraw(
+                first=self.n_fixed_polygons, n_fixed_circles=len(sc.obstacles.fixed),
+                width_min=float(rb.size_min[0]), width_max=float(rb.size_max[0]),
+                height_min=float(rb.size_min[1]), height_max=float(rb.size_max[1]),
+            )  # fmt: skip
+            spawn_boxes(rng, envs64, layout, boxes, keep_clear, self.spawn_rules, found)
+            note(found, f"could not place {rb.count} random boxes clear of each other, the walls, the polygons and the fixed agents")
         draw = ObstacleDraw(
             n_fixed=len(sc.obstacles.fixed), radius_min=float(ro.radius_min), radius_max=float(ro.radius_max)
         )
-        keep_clear = np.array(keep_clear, np.float64).reshape(-1, 3)
         spawn_obstacles(rng, envs64, layout, draw, keep_clear, self.spawn_rules, found)
         note(found, f"could not place {ro.count} random obstacles clear of each other, the walls and the fixed agents")
 
@@ -275,7 +301,22 @@ class Simulator:
         return found
 
     def _layout(self, st: State) -> tuple:
-        return Layout.pack(obstacles=st.obstacles, walls=st.walls, half=self.half)
+        return Layout.pack(obstacles=st.obstacles, walls=st.walls, polygons=self.polygon_offsets, half=self.half)
+
+    # ------------------------------------------------------------ geometry out
+    def polygons(self, state: State, env: int = 0) -> list[np.ndarray]:
+        """Every polygon obstacle of environment ``env`` in ``state`` (a reset's or any later
+        one: they do not move): its corners ``[k, 2]`` (m, world frame, counter-clockwise), the
+        fixed polygons and boxes in scenario order, then the random boxes as drawn."""
+        off = self.polygon_offsets
+        return [state.walls[env, off[g] : off[g + 1], :2].copy() for g in range(self.G)]
+
+    def static_map(self, state: State, env: int = 0) -> StaticMap:
+        """Environment ``env``'s static world as shapely geometry: walls, circles as drawn and
+        every polygon (``Scenario.static_map`` is the scenario's fixed part alone)."""
+        return StaticMap.from_arrays(
+            self.half, state.walls[env, : self.n_walls], state.obstacles[env], self.polygons(state, env)
+        )
 
     @staticmethod
     def _humans(st: State) -> tuple:
@@ -306,7 +347,7 @@ class Simulator:
             pref_speed=st.human_speed,
             active=self.human_active[:E],
         )
-        surroundings = Surroundings.pack(obstacles=st.obstacles, segments=st.walls)
+        surroundings = Surroundings.pack(obstacles=st.obstacles, segments=st.walls, polygons=self.polygon_offsets)
         social_force_velocity(crowd, surroundings, self.sf_params, dt, hv)
         rdisp, hdisp = v * dt, hv * dt
 

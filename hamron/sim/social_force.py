@@ -28,7 +28,10 @@ uses). For every active human a, in environment e:
   else ``out_of_view_factor`` (0.5). A human without a desired direction sees everything.
 - Obstacles and walls: ``U(d) = U0 exp(-d / R)``, d the distance from the human's centre to the
   obstacle's surface (circle: ``|p - c| - r_c``, negative inside; segment: distance to its closest
-  point), force ``-grad U = (U0 / R) exp(-d / R) n`` along the away direction n. A centre exactly
+  point; polygon: distance to the closest point of its boundary, negative inside), force
+  ``-grad U = (U0 / R) exp(-d / R) n`` along the away direction n (for a polygon, from the
+  closest point outwards). A polygon pushes once, from its closest point, as a wall does; its
+  edges are not summed one by one (which would double the push near a corner). A centre exactly
   at a circle's centre or on a segment gets no force from it.
 - Speed cap: ``max_speed_factor * pref_speed`` (1.3 in `socialforce`), so a human with
   ``pref_speed = 0`` (a standing human) never moves, pushed or not; it still repels others.
@@ -57,13 +60,13 @@ Usage (the caller integrates positions)::
 
     params = social_force_params(cfg.human.social_force, cfg.dt)
     crowd = Crowd(pos=pos, vel=vel, goal=goal, pref_speed=pref_speed, active=active)
-    social_force_velocity(crowd, Surroundings(obstacles=obstacles, segments=segments),
-                          params, cfg.dt, out_vel)
+    surroundings = Surroundings(obstacles=obstacles, segments=segments, polygons=np.array([segments.shape[1]]))  # walls only
+    social_force_velocity(crowd, surroundings, params, cfg.dt, out_vel)
     pos += out_vel * cfg.dt          # out_vel is 0 for inactive humans
     vel, out_vel = out_vel, vel      # swap buffers (or pass out_vel=vel: in place is safe)
 
-Padding: a circle with radius <= 0 and a segment of zero length are ignored, so environments
-with fewer obstacles or walls pad their rows with zeros. Inactive humans neither move (their
+Padding: a circle with radius <= 0 and a wall segment of zero length are ignored, so
+environments with fewer obstacles or walls pad their rows with zeros. Inactive humans neither move (their
 out_vel is 0) nor repel.
 
 ``env_social_force`` is the per-environment kernel (``@njit``, serial) that both twins
@@ -114,7 +117,8 @@ class Surroundings(NamedTuple):
     """The static world the humans keep away from."""
 
     obstacles: np.ndarray  # [E, O, 3] circles (x, y, r); r <= 0 is padding
-    segments: np.ndarray  # [E, W, 4] walls (x1, y1, x2, y2); zero length is padding
+    segments: np.ndarray  # [E, S, 4] walls, then polygon edges (x1, y1, x2, y2); zero length is padding
+    polygons: np.ndarray  # [G + 1] int64: segments [0, polygons[0]) are walls, polygon g's edges [polygons[g], polygons[g + 1])
 
 
 @bundle
@@ -204,19 +208,20 @@ def env_social_force(e, crowd, surroundings, params, dt, out_vel):
     The others (active humans) and the circles are first packed into structure-of-arrays rows
     padded to a multiple of the SIMD width, so that the inner loops run branch-free. Padding
     sits 1e6 m away; padding humans also have weight 0, and a padding circle's push (~1e-33
-    m/s^2) is below rounding. Walls (few) are looped over directly.
+    m/s^2) is below rounding. Walls and polygons (few) are looped over directly.
     """
     crowd = Crowd(*crowd)
     surroundings = Surroundings(*surroundings)
     params = SocialForceParams(*params)
     pos, vel, goal, pref_speed, active = crowd.pos, crowd.vel, crowd.goal, crowd.pref_speed, crowd.active
-    obstacles, segments = surroundings.obstacles, surroundings.segments
+    obstacles, segments, polygons = surroundings.obstacles, surroundings.segments, surroundings.polygons
     tau, v0, sigma, u0, rr = params.tau, params.v0, params.sigma, params.u0, params.r
     max_factor, step_time = params.max_speed_factor, params.step_time
     cos_phi, out_w = params.cos_half_fov, params.out_of_view_factor
     H = pos.shape[1]
     O = obstacles.shape[1]
-    W = segments.shape[1]
+    W = polygons[0]  # wall segments; polygon edges follow
+    G = polygons.shape[0] - 1
     Hp = (H + _LANES - 1) // _LANES * _LANES
     Op = (O + _LANES - 1) // _LANES * _LANES
 
@@ -366,6 +371,36 @@ def env_social_force(e, crowd, surroundings, params, dt, out_vel):
             mag = mag if (d >= _EPS and l2 > 0.0) else 0.0
             ox += mag * dx
             oy += mag * dy
+        # Polygons: the same with the closest point of the boundary, pushing outwards.
+        for g in range(G):
+            best = math.inf
+            nx = 0.0
+            ny = 0.0
+            inside = False
+            for k in range(polygons[g], polygons[g + 1]):
+                x1 = segments[e, k, 0]
+                y1 = segments[e, k, 1]
+                x2 = segments[e, k, 2]
+                y2 = segments[e, k, 3]
+                if (y1 > py) != (y2 > py) and px < x1 + (py - y1) * (x2 - x1) / (y2 - y1):
+                    inside = not inside  # crossing number
+                ux = x2 - x1
+                uy = y2 - y1
+                t = ((px - x1) * ux + (py - y1) * uy) / max(ux * ux + uy * uy, 1e-300)
+                t = min(max(t, 0.0), 1.0)
+                dx = px - (x1 + t * ux)
+                dy = py - (y1 + t * uy)
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best = d2
+                    nx = dx
+                    ny = dy
+            d = math.sqrt(best)
+            if d >= _EPS:
+                sign = -1.0 if inside else 1.0  # inside: the surface distance is negative, push towards the boundary
+                mag = sign * exp_neg(-sign * d * inv_r) / d
+                ox += mag * nx
+                oy += mag * ny
 
         fx = (v0a * eax - vx) * inv_tau + (0.5 * v0 * inv_sigma) * hx + (u0 * inv_r) * ox
         fy = (v0a * eay - vy) * inv_tau + (0.5 * v0 * inv_sigma) * hy + (u0 * inv_r) * oy

@@ -1,7 +1,9 @@
 """The simulator state: one dataclass of numpy arrays batched over environments E.
 
-R robots, H humans, O obstacles, W wall segments (the 4 arena borders first), N = R + H nodes
-of each robot's interaction graph. World frame, metres, seconds, radians.
+R robots, H humans, O circular obstacles, S segments (walls, the 4 arena borders first, then
+the polygon obstacles' edges: ``Simulator.n_walls`` and ``Simulator.polygon_offsets`` say which
+rows are which), N = R + H nodes of each robot's interaction graph. World frame, metres,
+seconds, radians.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ class State:
     human_radius: np.ndarray  # [E, H] (m)
     human_speed: np.ndarray  # [E, H] preferred speed (m/s); 0 for standing humans
     obstacles: np.ndarray  # [E, O, 3] circles (x, y, r) (m)
-    walls: np.ndarray  # [E, W, 4] segments (x1, y1, x2, y2) (m)
+    walls: np.ndarray  # [E, S, 4] segments (x1, y1, x2, y2) (m): walls, then polygon edges (random boxes' drawn at reset)
     seen_pos: np.ndarray  # [E, R, N, 2] world position of each node at the previous detection
     seen: np.ndarray  # [E, R, N] bool: node was detected at the previous step (velocity estimate)
     goal_dist: np.ndarray  # [E, R] distance to goal at the end of the last step (m)

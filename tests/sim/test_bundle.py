@@ -18,7 +18,7 @@ def kernel_bundles() -> list[type]:
 
 def test_every_bundle_packs_its_fields_in_order():
     classes = kernel_bundles()
-    assert len(classes) == 25  # lidar 3, collision 2, social force 3, detection 5, dynamics 4, spawn 8
+    assert len(classes) == 26  # lidar 3, collision 2, social force 3, detection 5, dynamics 4, spawn 9
     for cls in classes:
         fields = {name: f"value of {name}" for name in cls._fields}
         packed = cls.pack(**fields)

@@ -127,7 +127,7 @@ def make_scene(pos, goal, pref=None, vel=None, active=None, obstacles=(), segmen
 def bundles(pos, vel, goal, pref, active, obstacles, segments):
     """The kernel's named bundles from the arrays of a scene."""
     crowd = Crowd(pos=pos, vel=vel, goal=goal, pref_speed=pref, active=active)
-    return crowd, Surroundings(obstacles=obstacles, segments=segments)
+    return crowd, Surroundings(obstacles=obstacles, segments=segments, polygons=np.array([segments.shape[1]], np.int64))
 
 
 def call(scene, params=PARAMS, dt=DT):
