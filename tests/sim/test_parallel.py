@@ -82,16 +82,16 @@ class CheckedTwins:
         return run
 
 
-@pytest.mark.parametrize("end_mode", ["respawn", "remove"])
-def test_serial_and_parallel_twins_give_the_same_bits_in_the_simulator(monkeypatch, end_mode):
+@pytest.mark.parametrize("scenario_name, end_mode", [("paper_default", "respawn"), ("paper_default", "remove"), ("office", "respawn")])
+def test_serial_and_parallel_twins_give_the_same_bits_in_the_simulator(monkeypatch, scenario_name, end_mode):
     """Every kernel's two twins, on the inputs the simulator gives them over 40 steps of 9
-    environments (resets, respawns and removals included)."""
+    environments (resets, respawns and removals included; office: polygon obstacles)."""
     calls: dict[str, int] = {}
     kernels = all_twins()
     for name, twins in kernels.items():
         module, attr = name.split(".")
         monkeypatch.setattr(globals()[module], attr, CheckedTwins(name, twins, calls))
-    env = VectorEnv(load_scenario("paper_default"), num_envs=9, seed=3, end_mode=end_mode)
+    env = VectorEnv(load_scenario(scenario_name), num_envs=9, seed=3, end_mode=end_mode)
     env.reset()
     rng = np.random.default_rng(0)
     for _ in range(40):

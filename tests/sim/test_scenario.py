@@ -15,7 +15,7 @@ from hamron.sim.scenario import (
 from hamron.sim.simulator import Simulator
 from hamron.sim.spawn import GenerationError
 
-SHIPPED = ["paper_default", "open_crossing", "corridor", "doorway", "dense_crowd"]
+SHIPPED = ["paper_default", "open_crossing", "corridor", "doorway", "dense_crowd", "office"]
 
 
 def test_shipped_scenarios_present():

@@ -30,7 +30,7 @@ from hamron.sim.scenario import Scenario, ScenarioError, load_scenario, parse_sc
 from hamron.sim.simulator import Simulator
 from hamron.sim.spawn import GenerationError
 
-SHIPPED = ["paper_default", "open_crossing", "corridor", "doorway", "dense_crowd"]
+SHIPPED = ["paper_default", "open_crossing", "corridor", "doorway", "dense_crowd", "office"]
 STEPS = 50
 SMALL_CASES = 1200  # small fixed-entity documents
 SHIPPED_CASES = 300  # the shipped scenarios (bigger: fewer runs)
