@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from hamron.sim.geometry import point_segment_distance
 from hamron.sim.scenario import Scenario, format_validation_error
+from hamron.sim.shapes import box_from_vertices, segment_distances
 from hamron.sim.spawn import GenerationError
 from hamron.sim.state import State
 
@@ -38,23 +38,43 @@ class EditError(ValueError):
 
 def is_fixed(sc: Scenario) -> bool:
     """True when the scenario lists every entity (nothing drawn at random)."""
-    return sc.obstacles.random.count == 0 and sc.humans.count == 0 and sc.robots.count == 0
+    return (
+        sc.obstacles.random.count == 0 and sc.obstacles.random_boxes.count == 0 and sc.humans.count == 0
+        and sc.robots.count == 0
+    )  # fmt: skip
 
 
 def _r(x: float) -> float:
     return round(float(x), 3)
 
 
+def _drawn_boxes(sc: Scenario, state: State, env: int, digits: int | None) -> list[dict[str, Any]]:
+    """The random boxes of ``state`` as fixed ``{"box": ...}`` entries (rounded to ``digits``)."""
+    from hamron.sim.simulator import Simulator
+
+    rnd = (lambda x: float(x)) if digits is None else (lambda x: round(float(x), digits))  # noqa: E731
+    out = []
+    for v in Simulator(sc, 1).polygons(state, env)[len(sc.obstacles.polygons) :]:
+        (cx, cy), (w, h), yaw = box_from_vertices(v)
+        out.append({"box": {"center": [rnd(cx), rnd(cy)], "size": [rnd(w), rnd(h)], "yaw": rnd(yaw)}})
+    return out
+
+
 def to_fixed(sc: Scenario, state: State, env: int = 0) -> Scenario:
     """The scenario with its random draw in ``state`` (an episode start) written out as fixed entities.
 
-    Obstacles keep their drawn circles, humans walk between their drawn start and goal, robots
-    keep their drawn start and goal. Coordinates are rounded to the millimetre.
+    Obstacles keep their drawn circles, random boxes become fixed boxes (after the scenario's own
+    polygons), humans walk between their drawn start and goal, robots keep their drawn start and
+    goal. Coordinates are rounded to the millimetre.
     """
     if is_fixed(sc):
         return sc
     data = sc.model_dump(mode="json")
-    data["obstacles"] = {"fixed": [{"x": _r(o[0]), "y": _r(o[1]), "radius": _r(o[2])} for o in state.obstacles[env]]}
+    polygons = data["obstacles"]["polygons"]
+    data["obstacles"] = {
+        "fixed": [{"x": _r(o[0]), "y": _r(o[1]), "radius": _r(o[2])} for o in state.obstacles[env]],
+        "polygons": polygons + _drawn_boxes(sc, state, env, 3),
+    }
     data["humans"] = {
         "mode": sc.humans.mode,
         "count": 0,
@@ -74,7 +94,10 @@ def to_fixed(sc: Scenario, state: State, env: int = 0) -> Scenario:
         return check_layout(Scenario.model_validate(data))
     except (ValidationError, EditError):
         # Rounding can push a drawn body onto a neighbour; keep full precision then.
-        data["obstacles"] = {"fixed": [{"x": float(o[0]), "y": float(o[1]), "radius": float(o[2])} for o in state.obstacles[env]]}
+        data["obstacles"] = {
+            "fixed": [{"x": float(o[0]), "y": float(o[1]), "radius": float(o[2])} for o in state.obstacles[env]],
+            "polygons": polygons + _drawn_boxes(sc, state, env, None),
+        }
         for group, (p, g) in (("humans", (state.human_start, state.human_goal)), ("robots", (state.robot_pos, state.robot_goal))):
             data[group]["fixed"] = [{"start": [float(a), float(b)], "goal": [float(c), float(d)]} for (a, b), (c, d) in zip(p[env], g[env], strict=True)]
         return Scenario.model_validate(data)
@@ -82,7 +105,8 @@ def to_fixed(sc: Scenario, state: State, env: int = 0) -> Scenario:
 
 def generation_of(sc: Scenario) -> Scenario:
     """Random-generation parameters for "randomise": the scenario's own if it has any random part,
-    else the same counts drawn at random (obstacle radii spanning the fixed ones), walls kept."""
+    else the same counts drawn at random (obstacle radii spanning the fixed ones), walls and
+    polygon obstacles kept."""
     if not is_fixed(sc):
         return sc
     data = sc.model_dump(mode="json")
@@ -90,13 +114,14 @@ def generation_of(sc: Scenario) -> Scenario:
     ro = {"count": len(radii)}
     if radii:
         ro |= {"radius_min": min(radii), "radius_max": max(radii)}
-    data["obstacles"] = {"random": ro}
+    polygons = data["obstacles"]["polygons"]
+    data["obstacles"] = {"random": ro, "polygons": polygons}
     data["humans"] = {"mode": sc.humans.mode, "count": len(sc.humans.fixed)}
     data["robots"] = {"count": len(sc.robots.fixed)}
     try:
         return Scenario.model_validate(data)
     except ValidationError:  # too crowded to draw at random: fall back to the paper's ranges
-        data["obstacles"] = {"random": {"count": len(radii)}}
+        data["obstacles"] = {"random": {"count": len(radii)}, "polygons": polygons}
         return Scenario.model_validate(data)
 
 
@@ -249,9 +274,10 @@ def delete(sc: Scenario, ref: EntityRef) -> Scenario:
 
 
 def clear(sc: Scenario) -> Scenario:
-    """Remove every obstacle, extra wall and human, and every robot but the first."""
+    """Remove every obstacle (circles and polygons), extra wall and human, and every robot but the first."""
     d = _data(sc)
     d["obstacles"]["fixed"] = []
+    d["obstacles"]["polygons"] = []
     d["walls"] = []
     d["humans"]["fixed"] = []
     d["robots"]["fixed"] = d["robots"]["fixed"][:1]
@@ -277,6 +303,7 @@ def pick(sc: Scenario, xy, max_distance: float = PICK_DISTANCE) -> EntityRef | N
     for i, a in enumerate(sc.humans.fixed):
         consider(max(0.0, math.dist((x, y), a.start) - hr), ("human", i))
         consider(max(0.0, math.dist((x, y), a.goal) - hr), ("human_goal", i))
-    for i, w in enumerate(sc.walls):
-        consider(point_segment_distance(x, y, *w.start, *w.end), ("wall", i))
+    if sc.walls:
+        for i, d in enumerate(segment_distances(np.array([x, y]), np.array([[*w.start, *w.end] for w in sc.walls]))):
+            consider(float(d), ("wall", i))
     return None if best is None else best[1]

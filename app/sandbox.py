@@ -694,7 +694,7 @@ class Sandbox:
                 playing=self.playing, speed=self.speed, loop=self.loop, selected=self.selected,
                 layout=self.layout, robots=robots, humans=humans, reload=self.reload_mode, run_policies=self.run_policies(),
                 obstacles=[ObstacleState(index=k, position=r(o[:2]), radius=round(float(o[2]), 4)) for k, o in enumerate(st.obstacles[0])],
-                walls=[WallState(index=k, start=r(w[:2]), end=r(w[2:]), border=k < 4) for k, w in enumerate(st.walls[0])],
+                walls=[WallState(index=k, start=r(w[:2]), end=r(w[2:]), border=k < 4) for k, w in enumerate(st.walls[0, : self.sim.n_walls])],
                 metrics=self.metrics(),
             )  # fmt: skip
 

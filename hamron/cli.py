@@ -49,8 +49,9 @@ def cmd_simulate(args) -> int:
         print(json.dumps(out, indent=2))
     else:
         title = (
-            f"{sc.name}: {sc.num_robots} robots, {sc.num_humans} humans, {sc.num_obstacles} obstacles;"
-            f" policy {args.policy}; {args.episodes} episodes (seed {args.seed}), {len(log)} robot-episodes,"
+            f"{sc.name}: {sc.num_robots} robots, {sc.num_humans} humans, {sc.num_obstacles} obstacles"
+            + (f", {sc.num_polygons} polygons" if sc.num_polygons else "")
+            + f"; policy {args.policy}; {args.episodes} episodes (seed {args.seed}), {len(log)} robot-episodes,"
             f" {wall:.1f} s"
         )
         print(format_table(metrics, title))
@@ -65,7 +66,7 @@ def cmd_scenario_validate(args) -> int:
 
     sc = load_scenario(args.file, _workspace(args).scenarios)
     Simulator(sc, 1).reset(np.random.default_rng(0))  # generation must succeed too
-    print(f"{args.file}: valid ({sc.num_robots} robots, {sc.num_humans} humans, {sc.num_obstacles} obstacles, {len(sc.walls)} extra walls)")
+    print(f"{args.file}: valid ({sc.num_robots} robots, {sc.num_humans} humans, {sc.num_obstacles} obstacles, {sc.num_polygons} polygons, {len(sc.walls)} extra walls)")
     return 0
 
 

@@ -1,12 +1,18 @@
-"""Occupancy grid: rasterise obstacles and walls (and optionally humans) for costmap users."""
+"""Occupancy grid: rasterise obstacles, polygons and walls (and optionally humans) for costmap users.
+
+The tests are shapely's (GEOS) on the grid's cells, through an STR tree so that each shape only
+meets the cells near it.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
-from hamron.sim.geometry import points_segment_distance
+from hamron.sim.shapes import ring_ccw
 
 
 @dataclass
@@ -33,27 +39,40 @@ def occupancy_grid(
     walls: np.ndarray,
     resolution: float = 0.05,
     humans: np.ndarray | None = None,
+    polygons: Sequence[np.ndarray] = (),
 ) -> OccupancyGrid:
     """Grid over the arena [-size/2, size/2]^2.
 
-    obstacles [O, 3] circles (x, y, r); walls [W, 4] segments; humans [H, 3] circles or None.
+    obstacles [O, 3] circles (x, y, r); walls [W, 4] segments; humans [H, 3] circles or None;
+    polygons: rings [k, 2] (``Simulator.polygons(state, env)``, ``Scenario.polygon_vertices()``).
     A cell is occupied when it overlaps a circle (exact: the closest point of the square cell to
-    the centre is inside the circle) or when a segment passes within half a cell diagonal of its
-    centre (conservative: thin walls always leave a connected line of occupied cells).
+    the centre is inside the circle), when a polygon covers part of its area (a cell that only
+    touches a polygon's boundary is free), or when a segment passes within half a cell diagonal
+    of its centre (conservative: thin walls always leave a connected line of occupied cells).
     """
     if resolution <= 0:
         raise ValueError("resolution must be > 0")
     n = int(np.ceil(arena_size / resolution))
     half = arena_size / 2
     grid = OccupancyGrid(np.zeros((n, n), bool), resolution, (-half, -half))
-    centres = grid.cell_centres()  # [n, n, 2]
+    centres = grid.cell_centres().reshape(-1, 2)  # [n * n, 2]
+    h = resolution / 2
+    cells = shapely.box(centres[:, 0] - h, centres[:, 1] - h, centres[:, 0] + h, centres[:, 1] + h)
+    occupied = grid.occupied.reshape(-1)
     circles = [np.asarray(obstacles, float).reshape(-1, 3)]
     if humans is not None:
         circles.append(np.asarray(humans, float).reshape(-1, 3))
-    h = resolution / 2
-    for c in np.concatenate(circles):
-        closest = np.clip(c[:2], centres - h, centres + h)
-        grid.occupied |= np.linalg.norm(closest - c[:2], axis=-1) <= c[2]
-    for w in np.asarray(walls, float).reshape(-1, 4):
-        grid.occupied |= points_segment_distance(centres, w) <= h * np.sqrt(2)
+    circles = np.concatenate(circles)
+    tree = shapely.STRtree(cells)
+    for c in circles:
+        occupied[tree.query(shapely.Point(c[:2]), predicate="dwithin", distance=c[2])] = True
+    if len(polygons):
+        areas = [shapely.Polygon(ring_ccw(p)) for p in polygons]
+        _, hit = tree.query(areas, predicate="intersects")
+        hit = np.unique(hit)
+        occupied[hit[~shapely.touches(cells[hit], shapely.union_all(areas))]] = True
+    lines = shapely.linestrings(np.asarray(walls, float).reshape(-1, 2, 2))
+    if len(lines):
+        _, hit = shapely.STRtree(shapely.points(centres)).query(lines, predicate="dwithin", distance=h * np.sqrt(2))
+        occupied[hit] = True
     return grid

@@ -20,7 +20,7 @@ def render_scenario(scenario: Scenario, path: Path, seed: int = 0, lidar: bool =
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle, Polygon
 
     sim = Simulator(scenario, 1)
     st, obs = sim.reset(np.random.default_rng(seed))
@@ -30,10 +30,12 @@ def render_scenario(scenario: Scenario, path: Path, seed: int = 0, lidar: bool =
     ax.set_ylim(-half - 0.3, half + 0.3)
     ax.set_aspect("equal")
     ax.set_title(f"{scenario.name}  (seed {seed})")
-    for w in st.walls[0]:
+    for w in st.walls[0, : sim.n_walls]:
         ax.plot([w[0], w[2]], [w[1], w[3]], color=WALL, lw=2)
     for o in st.obstacles[0]:
         ax.add_patch(Circle(o[:2], o[2], color=OBSTACLE))
+    for v in sim.polygons(st, 0):  # fixed polygons and boxes, then the random boxes as drawn
+        ax.add_patch(Polygon(v, closed=True, color=OBSTACLE))
     if lidar:
         pts = lidar_points(st.robot_pos[0, :1], st.robot_yaw[0, :1], obs.lidar[0, :1].astype(float), sim.ray_angles)[0]
         for p in pts[::3]:

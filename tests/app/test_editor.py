@@ -35,6 +35,22 @@ def test_doorway_keeps_its_walls_and_fixed_humans():
     assert fixed.humans.fixed[0].start == sc.humans.fixed[0].start
 
 
+def test_office_keeps_its_polygons_and_fixes_its_random_boxes():
+    sc = load_scenario("office")
+    sim = Simulator(sc, 1)
+    st, _ = sim.reset(np.random.default_rng(3))
+    fixed = editor.to_fixed(sc, st)
+    assert editor.is_fixed(fixed) and fixed.obstacles.random_boxes.count == 0
+    assert len(fixed.obstacles.polygons) == sc.num_polygons  # the 7 fixed ones, then the 2 drawn boxes as boxes
+    assert fixed.obstacles.polygons[:7] == sc.obstacles.polygons
+    st2, _ = Simulator(fixed, 1).reset(np.random.default_rng(0))
+    for a, b in zip(Simulator(fixed, 1).polygons(st2, 0), sim.polygons(st, 0), strict=True):
+        np.testing.assert_allclose(a, b, atol=2e-3)
+    gen = editor.generation_of(fixed)
+    assert gen.obstacles.polygons == fixed.obstacles.polygons  # randomise keeps the furniture
+    assert editor.clear(fixed).obstacles.polygons == []
+
+
 def test_adds_and_refusals():
     sc = small_scenario()
     sc2 = editor.add_obstacle(sc, -2.0, 0.0, 0.5)
