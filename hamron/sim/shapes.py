@@ -102,14 +102,14 @@ def segment_distances(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
     """Distances ``[..., S]`` from points ``[..., 2]`` to segments ``[S, 4]`` (x1, y1, x2, y2)."""
     points = np.asarray(points, np.float64)
     lines = shapely.linestrings(np.asarray(segments, np.float64).reshape(-1, 2, 2))
-    return shapely.distance(shapely.points(points)[..., None], lines)
+    return shapely.distance(np.asarray(shapely.points(points))[..., None], lines)
 
 
 def polygon_distances(points: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
     """Distances ``[..., G]`` from points ``[..., 2]`` to polygons (rings ``[k, 2]``): 0 inside."""
     points = np.asarray(points, np.float64)
     geoms = np.array([shapely.Polygon(p) for p in polygons], dtype=object)
-    return shapely.distance(shapely.points(points)[..., None], geoms)
+    return shapely.distance(np.asarray(shapely.points(points))[..., None], geoms)
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,7 @@ class StaticMap:
         inside a polygon, negative inside a circle; inf in an empty world."""
         points = np.asarray(points, np.float64)
         best = np.full(points.shape[:-1], np.inf)
-        pts = shapely.points(points)[..., None]
+        pts = np.asarray(shapely.points(points))[..., None]
         for geoms in (self.walls, self.polygons):
             if len(geoms):
                 best = np.minimum(best, shapely.distance(pts, geoms).min(-1))

@@ -433,3 +433,13 @@ def test_static_map_and_polygons_for_drawing():
         shapely.union_all(list(m.polygons)).area + np.pi * (m.circles[:, 2] ** 2).sum(), rel=0.01
     )
     np.testing.assert_array_equal(np.array(m.walls[0].coords), border_walls(6.0)[0].reshape(2, 2))
+
+
+def test_shapely_distance_helpers_take_one_point_or_many():
+    from hamron.sim.shapes import polygon_distances, segment_distances
+
+    segs = np.array([[1.0, -1.0, 1.0, 1.0], [0.0, 2.0, 2.0, 2.0]])
+    np.testing.assert_allclose(segment_distances(np.array([0.0, 0.0]), segs), [1.0, 2.0])
+    np.testing.assert_allclose(segment_distances(np.zeros((2, 3, 2)), segs), np.tile([1.0, 2.0], (2, 3, 1)))
+    tri = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    np.testing.assert_allclose(polygon_distances(np.array([[0.8, 0.2], [2.0, 0.5]]), [tri]), [[0.0], [1.0]])
