@@ -49,7 +49,7 @@ def kernel_args(scene, ray_angles, max_range, out):
     """lidar_scan's arguments for a make_scene scene."""
     origin, yaw, circles, valid, self_circle, segments = scene
     return (LidarRobots(origin=origin, yaw=yaw, self_circle=self_circle),
-            LidarWorld(circles=circles, circle_valid=valid, segments=segments),
+            LidarWorld(circles=circles, circle_valid=valid, segments=segments, two_sided=segments.shape[1]),
             LidarParams(ray_angles=ray_angles, max_range=float(max_range)), out)
 
 

@@ -20,7 +20,10 @@ the segment's two end disks of radius ``r`` plus the rectangle between the two l
 sides (the centre's signed distance to the segment's line reaches ``+-r`` while its projection
 lies inside the segment) or through an end disk (circle vs point, the quadratic above with
 ``R = r``); entering the rectangle through its short end is entering an end disk first. The TOI
-is the earliest of these candidates. A zero-length segment is just a point.
+is the earliest of these candidates. A zero-length segment is just a point. A segment farther
+from the start than ``r`` plus the length of the step cannot be reached and is skipped after
+the distance test (most walls and polygon edges, most steps). Polygon obstacles come in as their
+edges, after the walls: the caller tells their hits apart by index.
 
 The kernel is compiled with numba (``fastmath=False``) and takes the movers and the circular
 bodies as named bundles (``Movers``, ``Bodies``; ``hamron.sim.bundle``); it runs as
@@ -101,8 +104,14 @@ def segment_toi(px, py, dx, dy, rad, x1, y1, x2, y2):
         lam = min(max(lam, 0.0), 1.0)
     cx = qx - lam * sx
     cy = qy - lam * sy
-    if cx * cx + cy * cy <= rad * rad:
+    d2 = cx * cx + cy * cy
+    if d2 <= rad * rad:
         return 0.0
+    # out of reach: the centre moves |d| over the step, so the segment must be within rad + |d|
+    # (the factor keeps rounding from ever skipping a contact the tests below would find)
+    reach = rad + math.sqrt(dx * dx + dy * dy)
+    if d2 > reach * reach * (1.0 + 1e-9):
+        return _INF
     # end disks
     best = circle_toi(qx, qy, dx, dy, rad)
     if L2 > 0.0:

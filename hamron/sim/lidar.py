@@ -32,6 +32,13 @@ Algorithm (per robot, all in one compiled loop, ``prange`` over environments):
    ``|u x s| <= 1e-12 |s|`` (within about 1e-12 rad), where the two cross products are rounding
    noise; this includes zero-length segments. A segment seen edge-on is a zero-area target, and
    wall end points are in practice shared with another wall that the ray does hit.
+5. Polygon obstacles are their edges, segments from ``two_sided`` on, each polygon's listed
+   counter-clockwise (interior on the left). From outside a polygon a ray enters it through an
+   edge whose outer side faces the origin, so an edge whose line has the origin on its inner
+   side (or on the line) is skipped before any other work: about half of every polygon's edges.
+   The ranges are those of casting at every edge, as long as the origin is outside every
+   polygon (spawning and the swept collisions keep robots out; a caster inside a polygon would
+   see through it, where inside a circle every ray returns 0).
 
 Culling is used when the ray angles are evenly spaced, increasing and span at most 2pi (as
 ``observation.lidar_angles`` makes them); otherwise every ray is tested against every object,
@@ -77,7 +84,8 @@ class LidarWorld(NamedTuple):
 
     circles: np.ndarray  # [E, C, 3] (x, y, radius) of every circular body (m)
     circle_valid: np.ndarray  # [E, C] bool, False entries are ignored
-    segments: np.ndarray  # [E, W, 4] walls (x1, y1, x2, y2) (m)
+    segments: np.ndarray  # [E, W, 4] walls, then polygon edges (x1, y1, x2, y2) (m)
+    two_sided: int  # segments [0, two_sided) are walls; the rest are counter-clockwise polygon edges
 
 
 @bundle
@@ -206,7 +214,7 @@ def _scan_env(e, robots, world, params, rays, out):
     world = LidarWorld(*world)
     max_range = LidarParams(*params).max_range
     origin, yaw, self_circle = robots.origin, robots.yaw, robots.self_circle
-    circles, circle_valid, segments = world.circles, world.circle_valid, world.segments
+    circles, circle_valid, segments, two_sided = world.circles, world.circle_valid, world.segments, world.two_sided
     ca, sa, a0, step, centre, cull = rays  # from _ray_setup
     R = origin.shape[1]
     C = circles.shape[1]
@@ -284,6 +292,8 @@ def _scan_env(e, robots, world, params, rays, out):
             sy_ = segments[e, w, 3] - p1y
             qx = p1x - ox
             qy = p1y - oy
+            if w >= two_sided and qx * sy_ - qy * sx >= 0.0:
+                continue  # 5. a polygon edge seen from its inner side
             # clip to the range disk: |q + v s|^2 <= max_range^2, v in [0, 1]
             A = sx * sx + sy_ * sy_  # |s|^2
             if A == 0.0:

@@ -472,7 +472,7 @@ class Simulator:
         valid = np.concatenate([self.static_valid[:E], sub.robot_active], 1)
         lidar = np.empty((E, R, len(self.ray_angles)))
         casters = LidarRobots.pack(origin=sub.robot_pos, yaw=sub.robot_yaw, self_circle=self.robot_self_circle)
-        world = LidarWorld.pack(circles=circles, circle_valid=valid, segments=sub.walls)
+        world = LidarWorld.pack(circles=circles, circle_valid=valid, segments=sub.walls, two_sided=self.n_walls)
         lidar_scan(casters, world, self.lidar_params, lidar)
         nodes = np.empty((E, R, N, self.node_dim), np.float32)
         mask = np.empty((E, R, N), bool)

@@ -106,9 +106,10 @@ def run_scan(origin, yaw, circles, circle_valid, self_circle, segments, ray_angl
     robots = LidarRobots(origin=np.ascontiguousarray(origin, dtype=np.float64),
                          yaw=np.ascontiguousarray(yaw, dtype=np.float64),
                          self_circle=np.ascontiguousarray(self_circle, dtype=np.int64))
+    segments = np.ascontiguousarray(segments, dtype=np.float64).reshape(E, -1, 4)
     world = LidarWorld(circles=np.ascontiguousarray(circles, dtype=np.float64).reshape(E, -1, 3),
                        circle_valid=np.ascontiguousarray(circle_valid, dtype=np.bool_).reshape(E, -1),
-                       segments=np.ascontiguousarray(segments, dtype=np.float64).reshape(E, -1, 4))
+                       segments=segments, two_sided=segments.shape[1])
     params = LidarParams(ray_angles=np.ascontiguousarray(ray_angles, dtype=np.float64),
                          max_range=float(max_range))
     lidar_scan(robots, world, params, out)

@@ -189,6 +189,28 @@ def test_lidar_matches_shapely_ray_casts(cx, cy, w, h, yaw):
         assert ranges[k] == pytest.approx(expect, abs=1e-4), k
 
 
+def test_skipping_the_far_side_of_polygons_changes_no_range():
+    """The LiDAR casts at a polygon's edges that face the robot only (``LidarWorld.two_sided``):
+    the same ranges as casting at every edge, on office's layouts."""
+    from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
+
+    sc = load_scenario("office")
+    sim = Simulator(sc, 8)
+    st_, _ = sim.reset(np.random.default_rng(5))
+    circles = np.concatenate(
+        [st_.obstacles, np.concatenate([st_.human_pos, st_.human_radius[..., None]], -1),
+         np.concatenate([st_.robot_pos, st_.robot_radius[..., None]], -1)], 1,
+    )  # fmt: skip
+    robots = LidarRobots(origin=st_.robot_pos, yaw=st_.robot_yaw, self_circle=sim.robot_self_circle)
+    params = LidarParams(ray_angles=sim.ray_angles, max_range=6.0)
+    out = [np.empty((8, sim.R, len(sim.ray_angles))) for _ in range(2)]
+    for two_sided, o in zip((sim.n_walls, sim.W), out, strict=True):
+        world = LidarWorld(circles=circles, circle_valid=np.ones(circles.shape[:2], bool), segments=st_.walls, two_sided=two_sided)
+        lidar_scan(robots, world, params, o)
+    np.testing.assert_array_equal(out[0], out[1])
+    assert (out[0] < 6.0).mean() > 0.5
+
+
 FORWARD = np.array([1.0, 0.0])  # full speed along the robot's own x axis (its yaw: towards +x, its goal)
 ALONG_X = [((0.0, 0.0), (5.5, 0.0))]
 
