@@ -2,7 +2,10 @@
 
 Prints, for E in {1, 16, 256} environments, environment steps/s and robot-steps/s with random
 actions (auto-resets and respawns included), the time of one LiDAR scan and of one social-force
-update. Compilation is done before timing. Run: ``python bench/sim_bench.py [--seconds S]``;
+update. With ``--boxes N`` every figure is also taken on paper_default with N random boxes added
+(``obstacles.random_boxes``), in the same process, printed beside the plain one; ``--repeats K``
+alternates the two K times and keeps each one's best (for a busy machine). Compilation is done
+before timing. Run: ``python bench/sim_bench.py [--seconds S] [--boxes 5] [--repeats 3]``;
 ``docs/performance.md`` keeps the readings.
 """
 
@@ -17,12 +20,21 @@ import numpy as np
 
 from hamron.sim.env import VectorEnv
 from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
-from hamron.sim.scenario import load_scenario
+from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.social_force import Crowd, Surroundings, social_force_velocity
 
 
-def bench_env(num_envs: int, seconds: float, robots: int) -> tuple[float, float]:
-    sc = load_scenario("paper_default").with_robots(robots)
+def scenario(boxes: int = 0) -> Scenario:
+    """paper_default, with ``boxes`` random boxes (default sizes) added."""
+    sc = load_scenario("paper_default")
+    if boxes:
+        obstacles = sc.obstacles.model_copy(update={"random_boxes": sc.obstacles.random_boxes.model_copy(update={"count": boxes})})
+        sc = sc.model_copy(update={"obstacles": obstacles}).revalidate()
+    return sc
+
+
+def bench_env(num_envs: int, seconds: float, robots: int, boxes: int = 0) -> tuple[float, float]:
+    sc = scenario(boxes).with_robots(robots)
     env = VectorEnv(sc, num_envs=num_envs, seed=0)
     env.reset()
     rng = np.random.default_rng(0)
@@ -37,8 +49,8 @@ def bench_env(num_envs: int, seconds: float, robots: int) -> tuple[float, float]
     return steps * num_envs / dt, steps * num_envs * robots / dt
 
 
-def bench_scan(repeats: int = 2000) -> float:
-    sc = load_scenario("paper_default")
+def bench_scan(repeats: int = 2000, boxes: int = 0) -> float:
+    sc = scenario(boxes)
     env = VectorEnv(sc, num_envs=1, seed=0)
     env.reset()
     st, sim = env.state, env.sim
@@ -48,7 +60,8 @@ def bench_scan(repeats: int = 2000) -> float:
     )  # fmt: skip
     robots = LidarRobots(origin=st.robot_pos[:, :1].copy(), yaw=st.robot_yaw[:, :1].copy(),
                          self_circle=sim.robot_self_circle[:1])
-    world = LidarWorld(circles=circles, circle_valid=np.ones(circles.shape[:2], bool), segments=st.walls)
+    world = LidarWorld(circles=circles, circle_valid=np.ones(circles.shape[:2], bool), segments=st.walls,
+                       two_sided=sim.n_walls)
     params = LidarParams(ray_angles=sim.ray_angles, max_range=float(sc.sim.lidar.max_range))
     args = (robots, world, params, np.empty((1, 1, len(sim.ray_angles))))
     lidar_scan(*args)
@@ -58,15 +71,15 @@ def bench_scan(repeats: int = 2000) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
-def bench_social_force(num_envs: int, repeats: int) -> float:
+def bench_social_force(num_envs: int, repeats: int, boxes: int = 0) -> float:
     """Seconds per social_force_velocity call on paper_default's first state (15 humans, 15
-    obstacles, 4 walls per environment), call included."""
-    env = VectorEnv(load_scenario("paper_default"), num_envs=num_envs, seed=0)
+    obstacles, 4 walls per environment, ``boxes`` boxes), call included."""
+    env = VectorEnv(scenario(boxes), num_envs=num_envs, seed=0)
     env.reset()
     st, sim = env.state, env.sim
     crowd = Crowd(pos=st.human_pos, vel=st.human_vel, goal=st.human_goal, pref_speed=st.human_speed,
                   active=np.ones(st.human_speed.shape, bool))
-    surroundings = Surroundings(obstacles=st.obstacles, segments=st.walls)
+    surroundings = Surroundings(obstacles=st.obstacles, segments=st.walls, polygons=sim.polygon_offsets)
     out = np.empty_like(st.human_vel)
     social_force_velocity(crowd, surroundings, sim.sf_params, sim.cfg.dt, out)
     t0 = time.perf_counter()
@@ -79,22 +92,42 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seconds", type=float, default=3.0)
     p.add_argument("--robots", type=int, default=3)
+    p.add_argument("--boxes", type=int, default=0, help="also time paper_default with this many random boxes, side by side")
+    p.add_argument("--repeats", type=int, default=1, help="alternate plain and boxes this many times, keep each one's best")
     args = p.parse_args()
     wait = os.environ.get("OMP_WAIT_POLICY", "unset (numba's default: spin)")
     print(
         f"paper_default, {args.robots} robots, 15 humans, 15 obstacles, 230-ray LiDAR; load {os.getloadavg()[0]:.2f},"
         f" {os.cpu_count()} cpus, {numba.get_num_threads()} numba threads, OMP_WAIT_POLICY {wait}"
     )
-    print(f"one LiDAR scan (1 robot, 230 rays, call included): {bench_scan() * 1e6:.1f} us")
-    print(f"{'E':>5} {'env-steps/s':>12} {'robot-steps/s':>14}")
+    variants = [0] + ([args.boxes] if args.boxes else [])
+
+    def best(fn, pick=max):
+        """Each variant's best of ``args.repeats`` readings, the variants alternating."""
+        runs = [[fn(b) for b in variants] for _ in range(args.repeats)]
+        return [pick(r[i] for r in runs) for i in range(len(variants))]
+
+    def row(values, fmt: str) -> str:
+        cells = [format(v, fmt) for v in values]
+        return "  |  ".join(cells) + (f"  ({values[1] / values[0]:.3f}x)" if len(values) > 1 else "")
+
+    head = "" if not args.boxes else f"  (plain  |  +{args.boxes} boxes)"
+    scans = best(lambda b: bench_scan(boxes=b) * 1e6, min)
+    print(f"one LiDAR scan (1 robot, 230 rays, call included), us{head}: {row(scans, '.1f')}")
+    print(f"{'E':>5} {'env-steps/s':>12} {'robot-steps/s':>14}" + (f"  |  +{args.boxes} boxes: env-steps/s, robot-steps/s" if args.boxes else ""))
     for e in (1, 16, 256):
-        env_sps, robot_sps = bench_env(e, args.seconds, args.robots)
-        print(f"{e:>5} {env_sps:>12,.0f} {robot_sps:>14,.0f}")
+        got = best(lambda b, e=e: bench_env(e, args.seconds, args.robots, b)[1])  # noqa: B023
+        env_sps = [g / args.robots for g in got]
+        line = f"{e:>5} {env_sps[0]:>12,.0f} {got[0]:>14,.0f}"
+        if args.boxes:
+            line += f"  |  {env_sps[1]:>12,.0f} {got[1]:>14,.0f}  ({got[1] / got[0]:.3f}x)"
+        print(line)
     # last, so that the throughput rows run as they always have (its E = 256 call starts numba's
     # thread pool)
-    sf1, sf256 = bench_social_force(1, 4000), bench_social_force(256, 100)
-    print(f"one social-force update (15 humans, call included): E=1 {sf1 * 1e6:.1f} us;"
-          f" E=256 {sf256 / 256 * 1e6:.2f} us per environment")
+    sf1 = best(lambda b: bench_social_force(1, 4000, b) * 1e6, min)
+    sf256 = best(lambda b: bench_social_force(256, 100, b) / 256 * 1e6, min)
+    print(f"one social-force update (15 humans, call included){head}: E=1 {row(sf1, '.1f')} us;"
+          f" E=256 {row(sf256, '.2f')} us per environment")
     print("targets: >= 200,000 robot-steps/s at E=256; >= 5,000 env-steps/s at E=1")
 
 
