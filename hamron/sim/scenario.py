@@ -71,10 +71,12 @@ class RandomObstacles(_Strict):
 
 
 Size = Annotated[float, Field(gt=0, le=MAX_ARENA)]
+Coord = Annotated[float, Field(ge=-MAX_ARENA, le=MAX_ARENA)]  # bounded before shapely sees it
+Point = tuple[Coord, Coord]
 
 
 class PolygonObstacle(_Strict):
-    polygon: list[Vec2] = Field(
+    polygon: list[Point] = Field(
         min_length=3, max_length=MAX_VERTICES,
         description="Corners (m) in order around a simple polygon, either way round; the last joins the first.",
     )  # fmt: skip
@@ -92,7 +94,7 @@ class PolygonObstacle(_Strict):
 
 
 class Box(_Strict):
-    center: Vec2 = Field(description="Centre (m).")
+    center: Point = Field(description="Centre (m).")
     size: tuple[Size, Size] = Field(description="Width and height (m), along the box's own x and y.")
     yaw: float = Field(0.0, ge=-2 * math.pi, le=2 * math.pi, description="Turn of the box's x axis from the world's (rad).")
 

@@ -81,6 +81,7 @@ def test_polygons_outside_the_arena_are_refused_naming_the_vertex():
         ({"box": {"center": [0, 0], "size": [0, 1]}}, "obstacles.polygons.0.box.box.size.0"),
         ({"box": {"center": [0, 0], "size": [1, 1], "yaw": 90}}, "obstacles.polygons.0.box.box.yaw"),
         ({"polygon": [[0, 0], [1, 0], [0, 1]], "yaw": 1}, "obstacles.polygons.0.polygon.yaw"),
+        ({"polygon": [[0, 0], [1e300, 0], [0, 1]]}, "obstacles.polygons.0.polygon.polygon.1.0"),  # bounded first
     ],
 )
 def test_malformed_entries_name_the_field(entry, field):
