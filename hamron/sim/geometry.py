@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -58,18 +57,3 @@ def point_in_polygon(px, py, edges, lo, hi):
         if (y1 > py) != (y2 > py) and px < x1 + (py - y1) * (x2 - x1) / (y2 - y1):
             inside = not inside
     return inside
-
-
-@nb.njit(cache=True)
-def _points_segment_distance(points, seg, out):
-    for i in range(points.shape[0]):
-        out[i] = point_segment_distance(points[i, 0], points[i, 1], seg[0], seg[1], seg[2], seg[3])
-
-
-def points_segment_distance(points: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """Distances from points ``[..., 2]`` to one segment ``[4]`` (x1, y1, x2, y2): ``[...]``."""
-    points = np.asarray(points, np.float64)
-    flat = np.ascontiguousarray(points.reshape(-1, 2))
-    out = np.empty(flat.shape[0])
-    _points_segment_distance(flat, np.asarray(seg, np.float64), out)
-    return out.reshape(points.shape[:-1])

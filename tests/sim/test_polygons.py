@@ -466,3 +466,20 @@ def test_shapely_distance_helpers_take_one_point_or_many():
     np.testing.assert_allclose(segment_distances(np.zeros((2, 3, 2)), segs), np.tile([1.0, 2.0], (2, 3, 1)))
     tri = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
     np.testing.assert_allclose(polygon_distances(np.array([[0.8, 0.2], [2.0, 0.5]]), [tri]), [[0.0], [1.0]])
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.lists(st.floats(-3, 3), min_size=8, max_size=8), st.sampled_from([1.0, 0.0]))
+def test_the_kernels_segment_distance_and_inside_test_match_shapely(c, snap):
+    """hamron.sim.geometry's compiled helpers (spawning's tests) against shapely's."""
+    from hamron.sim.geometry import point_in_polygon, segment_segment_distance
+
+    c = [round(x, 1) if snap else x for x in c]  # snapped: collinear and touching cases come up
+    a, b = shapely.LineString([c[0:2], c[2:4]]), shapely.LineString([c[4:6], c[6:8]])
+    assert segment_segment_distance(*c) == pytest.approx(a.distance(b), abs=1e-9)
+    counter = [[-2, -1], [2, -1], [2, -0.3], [-1.2, -0.3], [-1.2, 2], [-2, 2]]  # not convex
+    for ring in (box_vertices(c[0:2], (abs(c[2]) + 0.1, abs(c[3]) + 0.1), c[4]), np.array(counter, float)):
+        edges = np.concatenate([ring, np.roll(ring, -1, 0)], 1)
+        poly, p = shapely.Polygon(ring), shapely.Point(c[6:8])
+        if poly.exterior.distance(p) > 1e-9:  # on the boundary either answer is allowed
+            assert point_in_polygon(c[6], c[7], edges, 0, len(edges)) == poly.contains(p)
