@@ -475,7 +475,10 @@ def test_the_kernels_segment_distance_and_inside_test_match_shapely(c, snap):
     from hamron.sim.geometry import point_in_polygon, segment_segment_distance
 
     c = [round(x, 1) if snap else x for x in c]  # snapped: collinear and touching cases come up
-    a, b = shapely.LineString([c[0:2], c[2:4]]), shapely.LineString([c[4:6], c[6:8]])
+    def seg(p, q):  # shapely measures nothing from a zero-length line: a point then
+        return shapely.Point(p) if p == q else shapely.LineString([p, q])
+
+    a, b = seg(c[0:2], c[2:4]), seg(c[4:6], c[6:8])
     assert segment_segment_distance(*c) == pytest.approx(a.distance(b), abs=1e-9)
     counter = [[-2, -1], [2, -1], [2, -0.3], [-1.2, -0.3], [-1.2, 2], [-2, 2]]  # not convex
     for ring in (box_vertices(c[0:2], (abs(c[2]) + 0.1, abs(c[3]) + 0.1), c[4]), np.array(counter, float)):
