@@ -248,9 +248,13 @@ class Scenario(_Strict):
                 inside(a.goal, radius, f"{group}.fixed[{i}].goal")
                 points += [(f"{group}.fixed[{i}].start", a.start, radius), (f"{group}.fixed[{i}].goal", a.goal, radius)]
         # shapely's distances, one matrix each: points x walls and points x polygons (0 inside)
-        xy = np.array([p for _, p, _ in points], np.float64).reshape(-1, 2)
-        wall_d = shapely.distance(shapely.points(xy)[:, None], self.static_map().walls[None, 4:])
-        poly_d = shapely.distance(shapely.points(xy)[:, None], np.array([shapely.Polygon(v) for v in polygons] or [], object)[None])
+        wall_d = poly_d = np.zeros((len(points), 0))
+        if points and (self.walls or polygons):
+            xy = shapely.points(np.array([p for _, p, _ in points], np.float64))[:, None]
+            if self.walls:
+                wall_d = shapely.distance(xy, shapely.linestrings([[w.start, w.end] for w in self.walls])[None])
+            if polygons:
+                poly_d = shapely.distance(xy, np.array([shapely.Polygon(v) for v in polygons], object)[None])
         for n, (where, p, radius) in enumerate(points):
             for j, o in enumerate(self.obstacles.fixed):
                 if math.dist(p, (o.x, o.y)) < o.radius + radius:
