@@ -19,7 +19,9 @@ def test_shipped_lists_match_the_files_the_repository_tracks():
         return set(out.split())
 
     assert {f"scenarios/{n}.json" for n in shipped.scenario_names()} == tracked("scenarios/*.json")
-    assert {f"checkpoints/{n}/policy.pt" for n in shipped.checkpoint_names()} == tracked("checkpoints/*/policy.pt")
+    # One level down only: checkpoints/table1/ (Table I's, read by hamron table1 in a checkout) is not package data.
+    top_level = {f for f in tracked("checkpoints/*/policy.pt") if f.count("/") == 2}
+    assert {f"checkpoints/{n}/policy.pt" for n in shipped.checkpoint_names()} == top_level
 
 
 def test_default_workspace_is_the_current_folder(tmp_path, monkeypatch):
