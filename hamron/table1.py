@@ -8,7 +8,8 @@ Every checkpoint is evaluated on ``paper_default`` in the paper's two settings, 
 15 humans and 15 obstacles) and three robots, on the same episodes (one evaluation seed, one
 episode count). A figure is the mean over the three seeds of the seed's mean over its
 robot-episodes, with a Student-t 95% interval over the seeds (wide with 3 seeds: it says how much
-a training seed moves the figure, not how well 100 episodes measure one policy).
+a training seed moves the figure, not how well 100 episodes measure one policy; clipped to the
+figure's range).
 
 Evaluations run in worker processes (``--jobs``), one per (checkpoint, setting), each on one thread.
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -109,15 +111,19 @@ def _one_thread() -> None:
     use_threads(1)
 
 
-def seed_interval(values: list[float | None]) -> dict[str, float | int | None]:
-    """Mean of the seeds' figures with a Student-t 95% interval (None where no seed has one)."""
+def seed_interval(values: list[float | None], metric: str) -> dict[str, float | int | None]:
+    """Mean of the seeds' figures with a Student-t 95% interval (None where no seed has one),
+    clipped to the figure's range (a rate to [0, 1], the others to >= 0: with 2 seeds the t
+    interval is 12.7 standard errors wide and would leave it)."""
     import numpy as np
 
     from hamron.sim.metrics import finite_or_none, mean_interval
 
     have = np.array([v for v in values if v is not None], dtype=float)
     m = mean_interval(have)
-    return {"mean": finite_or_none(m.mean), "low": finite_or_none(m.low), "high": finite_or_none(m.high), "seeds": m.n}
+    top = 1.0 if metric in RATES else math.inf
+    clip = lambda x: None if x is None else min(max(x, 0.0), top)  # noqa: E731
+    return {"mean": finite_or_none(m.mean), "low": clip(finite_or_none(m.low)), "high": clip(finite_or_none(m.high)), "seeds": m.n}
 
 
 def build_table(
@@ -157,7 +163,7 @@ def build_table(
                 "label": row.label,
                 "trained_robots": row.trained_robots,
                 "seeds": {str(s): r for s, r in per_seed.items()},
-                "figures": {m: seed_interval([r["metrics"][m] for r in per_seed.values()]) for m in METRICS} if per_seed else None,
+                "figures": {m: seed_interval([r["metrics"][m] for r in per_seed.values()], m) for m in METRICS} if per_seed else None,
                 "paper": {m: paper_figure(row, setting, m) for m in METRICS},
             }
         table[setting] = {"robots": SETTINGS[setting], "title": SETTING_TITLES[setting], "rows": rows}

@@ -13,7 +13,7 @@ from hamron.cli import main
 from hamron.evaluate import evaluate
 from hamron.policy.registry import load_policy
 from hamron.sim.scenario import load_scenario
-from hamron.table1 import HEADINGS, METRICS, ROWS, SEEDS, SETTINGS, checkpoint_dir
+from hamron.table1 import HEADINGS, METRICS, RATES, ROWS, SEEDS, SETTINGS, checkpoint_dir, seed_interval
 from tests.helpers import save_network_checkpoint
 
 ARCH_OF = {"lidar_nav_1r": "lidar_nav", "height_1r": "height", "hamron_1r": "hamron", "hamron_3r": "hamron"}
@@ -84,7 +84,8 @@ def test_every_figure_is_the_mean_of_its_seeds_evaluations(table):
                     continue
                 assert fig["seeds"] == len(values) and fig["mean"] == pytest.approx(np.mean(values))
                 if len(values) > 1 and np.ptp(values) > 0:
-                    assert fig["low"] < fig["mean"] < fig["high"]
+                    assert fig["low"] <= fig["mean"] <= fig["high"] and fig["low"] < fig["high"]
+                    assert fig["low"] >= 0 and (m not in RATES or fig["high"] <= 1)
 
 
 def test_a_cell_equals_an_evaluation_made_here(table):
@@ -110,3 +111,11 @@ def test_missing_checkpoints_are_named_and_partial_marks_their_rows(tmp_path, ca
     md = (tmp_path / "t.md").read_text()
     assert md.count("not trained yet") == 2 * 3  # three rows missing, in both settings
     assert "| HAMRON (trained with 3 robots, MARL) | 3 robots, 3 seeds |" in md
+
+
+def test_seed_intervals_stay_inside_the_figures_range():
+    rate = seed_interval([0.10, 0.30], "collision")  # 2 seeds: mean 0.2, t half-width 1.27
+    assert rate["mean"] == pytest.approx(0.2) and rate["low"] == 0.0 and rate["high"] == 1.0
+    length = seed_interval([12.0, 12.5, None], "travel_time")  # a seed without successes has no travel time
+    assert length["seeds"] == 2 and length["low"] > 0 and length["high"] > 12.5
+    assert seed_interval([None, None], "travel_time")["mean"] is None
