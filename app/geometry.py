@@ -1,9 +1,13 @@
-"""Small geometry helpers for the scene: unit meshes, yaw quaternions, robot-frame transforms, FoV
-wedge outlines and the ground intersection of a click ray. Pure numpy, no viser."""
+"""Small geometry helpers for the scene: unit meshes, polygon prisms, yaw quaternions, robot-frame
+transforms, FoV wedge outlines and the ground intersection of a click ray. Numpy (and shapely for
+triangulating polygons), no viser."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+import shapely
 
 
 def unit_cylinder(segments: int = 32) -> tuple[np.ndarray, np.ndarray]:
@@ -35,6 +39,55 @@ def unit_box() -> tuple[np.ndarray, np.ndarray]:
         (1, 3, 5), (3, 7, 5),  # x+
     ]  # fmt: skip
     return v, np.asarray(f, dtype=np.uint32)
+
+
+def triangulate(ring: np.ndarray) -> np.ndarray:
+    """Triangles ``[k - 2, 3]`` (indices into ``ring [k, 2]``, each counter-clockwise) that fill a
+    simple, possibly concave polygon: GEOS's constrained Delaunay triangulation, which adds no
+    vertex, so every triangle corner is one of the ring's."""
+    ring = np.asarray(ring, np.float64).reshape(-1, 2)
+    index = {(float(x), float(y)): i for i, (x, y) in enumerate(ring)}
+    tris = []
+    for t in shapely.constrained_delaunay_triangles(shapely.Polygon(ring)).geoms:
+        corners = np.asarray(t.exterior.coords)[:3]
+        try:
+            ijk = [index[float(x), float(y)] for x, y in corners]
+        except KeyError:
+            raise ValueError(f"the triangulation of {ring.tolist()} made a corner that is not the polygon's") from None
+        a, b, c = ring[ijk]
+        if (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) < 0:
+            ijk = [ijk[0], ijk[2], ijk[1]]
+        tris.append(ijk)
+    return np.asarray(tris, np.uint32).reshape(-1, 3)
+
+
+def polygon_prisms(rings: Sequence[np.ndarray], height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Polygons ``[k, 2]`` (counter-clockwise) standing on the ground as prisms of ``height``, in one
+    mesh: (vertices [V, 3], faces [F, 3]). Polygon g has 2 k vertices (its ring at z = 0, then at
+    z = height), ``k - 2`` top faces and ``2 k`` side faces, outward; no bottom (it is on the ground)."""
+    verts, faces, base = [], [], 0
+    for ring in rings:
+        ring = np.asarray(ring, np.float64).reshape(-1, 2)
+        k = len(ring)
+        verts += [np.c_[ring, np.zeros(k)], np.c_[ring, np.full(k, height)]]
+        faces.append(base + k + triangulate(ring))  # top, facing up
+        i = np.arange(k)
+        j = (i + 1) % k
+        side = np.stack([np.c_[i, j, k + j], np.c_[i, k + j, k + i]], 1).reshape(-1, 3)  # [2k, 3]
+        faces.append(base + side)
+        base += 2 * k
+    if not verts:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
+    return np.concatenate(verts).astype(np.float32), np.concatenate(faces).astype(np.uint32)
+
+
+def polygon_outlines(rings: Sequence[np.ndarray], z: float) -> np.ndarray:
+    """Every polygon's edges ``[k, 2]`` rings as segments [sum k, 2, 3] float32 at height ``z``."""
+    seg = [np.stack([np.asarray(r, np.float64), np.roll(np.asarray(r, np.float64), -1, axis=0)], 1) for r in rings]
+    if not seg:
+        return np.zeros((0, 2, 3), np.float32)
+    s = np.concatenate(seg)  # [M, 2, 2]
+    return np.concatenate([s, np.full((*s.shape[:2], 1), z)], -1).astype(np.float32)
 
 
 def yaw_wxyz(yaw: np.ndarray) -> np.ndarray:

@@ -93,7 +93,9 @@ class WorldSnapshot:
     human_goal: np.ndarray  # [H, 2]
     human_radius: np.ndarray  # [H]
     obstacles: np.ndarray  # [O, 3]
-    walls: np.ndarray  # [W, 4] (the 4 borders first)
+    walls: np.ndarray  # [S, 4] segments the kernels see: the n_walls walls (the 4 borders first), then polygon edges
+    n_walls: int  # rows of ``walls`` that are walls
+    polygons: list[np.ndarray]  # [G] polygon obstacles' corners [k, 2] (m, counter-clockwise): fixed ones, then random boxes
     lidar: np.ndarray  # [R, rays] ranges (m)
     ray_angles: np.ndarray  # [rays] (rad, robot frame)
     lidar_range: float
@@ -638,7 +640,7 @@ class Sandbox:
                 robot_goal=st.robot_goal[0], robot_radius=st.robot_radius[0],
                 robot_active=st.robot_active[0], status=self.status.copy(), human_pos=st.human_pos[0],
                 human_goal=st.human_goal[0], human_radius=st.human_radius[0], obstacles=st.obstacles[0],
-                walls=st.walls[0], lidar=self.obs.lidar[0], ray_angles=sim.ray_angles,
+                walls=st.walls[0], n_walls=sim.n_walls, polygons=sim.polygons(st, 0), lidar=self.obs.lidar[0], ray_angles=sim.ray_angles,
                 lidar_range=cfg.lidar.max_range, lidar_fov=np.deg2rad(cfg.lidar.fov_deg),
                 detection_fov=np.deg2rad(cfg.detection.fov_deg), detection_range=cfg.detection.max_range,
                 terms=self.terms, trajectories=node_trajectory(self.obs.nodes[0]), mask=self.obs.mask[0],

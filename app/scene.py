@@ -5,7 +5,8 @@ changes (another scenario, a different number of entities) and otherwise only as
 to the existing handles (``handle.batched_positions = ...``, ``handle.points = ...``) inside one
 ``server.atomic()`` block, so a client receives each frame whole. Bodies are instanced meshes
 (``add_batched_meshes_simple``): one node for all humans, one for all robots, one for all
-obstacles, one for all attention edges. Slots with nothing to draw (an unseen node, a finished
+obstacles, one for all attention edges; the polygon obstacles are one prism mesh and one outline
+node, sent again only when a polygon changes (an edit, or a reset that draws new random boxes). Slots with nothing to draw (an unseen node, a finished
 robot) are collapsed below the ground (zero-length segments, zero-scale instances).
 
 What a browser receives per tick is kept small (docs/performance.md, "The scene in the browser"):
@@ -60,13 +61,14 @@ from hamron.sim.detection import node_positions
 from hamron.sim.metrics import COLLISIONS
 from hamron.sim.state import RUNNING, SUCCESS
 
-from .geometry import robot_to_world, unit_box, unit_cylinder, wedge_outline, yaw_wxyz
+from .geometry import polygon_outlines, polygon_prisms, robot_to_world, unit_box, unit_cylinder, wedge_outline, yaw_wxyz
 from .sandbox import TRAIL_LENGTH, WorldSnapshot
 
 CAMERA_FOV = math.radians(30.0)  # vertical field of view of the default camera
 HIDDEN_Z = -5.0  # unused slots are collapsed here, under the ground
 ROBOT_HEIGHT = 0.35
 HUMAN_HEIGHT = 0.6
+OBSTACLE_HEIGHT = 0.6  # circles and polygons
 Z_LIDAR = 0.2
 Z_EDGE = 0.55
 Z_TRAIL = 0.03
@@ -153,7 +155,7 @@ class SceneView:
     def _build(self, s: WorldSnapshot) -> None:
         """Make the nodes fit the world's counts; nodes whose counts did not change are kept."""
         sc = s.scenario
-        R, H, O, W = len(s.robot_pos), len(s.human_pos), len(s.obstacles), len(s.walls)
+        R, H, O, W = len(s.robot_pos), len(s.human_pos), len(s.obstacles), s.n_walls
         A, L = sc.arena_size, TRAIL_LENGTH
         add = self.scene
         self._ensure("ground", A, lambda: add.add_box(
@@ -188,8 +190,8 @@ class SceneView:
         self.layout = s.layout
 
     def _static(self, s: WorldSnapshot) -> None:
-        """Walls (they change only with the layout)."""
-        w = s.walls
+        """Walls (they change only with the layout; the polygons' edges are drawn by :meth:`_polygons`)."""
+        w = s.walls[: s.n_walls]
         if len(w):
             a, b = w[:, :2], w[:, 2:]
             d = b - a
@@ -206,6 +208,7 @@ class SceneView:
             if s.layout != self.layout:
                 self._build(s)
                 self._static(s)
+            self._polygons(s)
             self._bodies(s)
             self._lidar(s)
             self._fov(s)
@@ -231,13 +234,32 @@ class SceneView:
         if old is None or np.shape(old) != np.shape(value) or not np.array_equal(old, value):
             setattr(handle, name, value)
 
+    def _polygons(self, s: WorldSnapshot) -> None:
+        """The polygon obstacles: one mesh of prisms (filled, the circles' colour and height) and
+        one node of their top outlines. Rebuilt only when a corner changed, so a tick sends nothing."""
+        rings = s.polygons
+        sig = tuple(np.asarray(r, np.float64).tobytes() for r in rings)
+
+        def make() -> list:
+            if not rings:
+                return []
+            v, f = polygon_prisms(rings, OBSTACLE_HEIGHT)
+            out = polygon_outlines(rings, OBSTACLE_HEIGHT + 0.005)
+            return [
+                self.scene.add_mesh_simple("/world/polygons", v, f, color=OBSTACLE, material=MATERIAL, flat_shading=True,
+                                           cast_shadow=False, receive_shadow=False),
+                self.scene.add_line_segments("/world/polygon_outlines", out, _tile(WALL, out), thickness=2.0, thickness_units="screen"),
+            ]  # fmt: skip
+
+        self._ensure("polygons", sig, make)
+
     def _bodies(self, s: WorldSnapshot) -> None:
         h, ov, st = self.h, self.overlays, s.status
         R, H, O = len(s.robot_pos), len(s.human_pos), len(s.obstacles)
         if O:
             o = s.obstacles
             self._set(h["obstacles"], "batched_positions", np.concatenate([o[:, :2], np.zeros((O, 1))], 1).astype(np.float32))
-            self._set(h["obstacles"], "batched_scales", np.stack([o[:, 2], o[:, 2], np.full(O, 0.6)], 1).astype(np.float32))
+            self._set(h["obstacles"], "batched_scales", np.stack([o[:, 2], o[:, 2], np.full(O, OBSTACLE_HEIGHT)], 1).astype(np.float32))
         if H:
             hp = np.concatenate([s.human_pos, np.zeros((H, 1))], 1).astype(np.float32)
             self._set(h["humans"], "batched_positions", hp)
