@@ -10,9 +10,11 @@ Editing works on *fixed* entities: a scenario whose obstacles, humans or robots 
 random is first turned into its current draw (:func:`to_fixed`), so the user edits what they see.
 The random-generation parameters are kept aside (:func:`generation_of`) for "randomise".
 
-Entities are named by references ``(kind, index)``: kind is ``obstacle``, ``wall``, ``human``
-(its start), ``human_goal``, ``robot`` (its start) or ``robot_goal``; index counts within
-``scenario.<group>.fixed`` (``scenario.walls`` for walls).
+Entities are named by references ``(kind, index)``: kind is ``obstacle``, ``wall``, ``polygon``
+(a polygon or box obstacle), ``human`` (its start), ``human_goal``, ``robot`` (its start) or
+``robot_goal``; index counts within ``scenario.<group>.fixed`` (``scenario.walls`` for walls,
+``scenario.obstacles.polygons`` for polygons). A polygon is refused whole, for the schema's
+reasons (crossing itself, no area, a corner outside the arena, over a start or goal).
 """
 
 from __future__ import annotations
@@ -21,10 +23,11 @@ import math
 from typing import Any
 
 import numpy as np
+import shapely
 from pydantic import ValidationError
 
 from hamron.sim.scenario import Scenario, format_validation_error
-from hamron.sim.shapes import box_from_vertices, segment_distances
+from hamron.sim.shapes import box_from_vertices, polygon_distances, segment_distances
 from hamron.sim.spawn import GenerationError
 from hamron.sim.state import State
 
@@ -200,6 +203,24 @@ def add_wall(sc: Scenario, start, end) -> Scenario:
     return _refused_as(validate, d, f"wall ({start[0]:.2f}, {start[1]:.2f}) - ({end[0]:.2f}, {end[1]:.2f})")
 
 
+def add_box(sc: Scenario, corner, opposite) -> Scenario:
+    """Add an axis-aligned box obstacle spanned by two opposite corners."""
+    d = _data(sc)
+    (x0, y0), (x1, y1) = (float(corner[0]), float(corner[1])), (float(opposite[0]), float(opposite[1]))
+    box = {"center": [_r((x0 + x1) / 2), _r((y0 + y1) / 2)], "size": [_r(abs(x1 - x0)), _r(abs(y1 - y0))], "yaw": 0.0}
+    d["obstacles"]["polygons"].append({"box": box})
+    return _refused_as(validate, d, f"box ({x0:.2f}, {y0:.2f}) - ({x1:.2f}, {y1:.2f})")
+
+
+def add_polygon(sc: Scenario, corners) -> Scenario:
+    """Add a polygon obstacle with these corners (in order around it, either way round)."""
+    d = _data(sc)
+    pts = [_pt(p) for p in corners]
+    d["obstacles"]["polygons"].append({"polygon": pts})
+    what = f"polygon of {len(pts)} corners" + (f" from ({pts[0][0]:.2f}, {pts[0][1]:.2f})" if pts else "")
+    return _refused_as(validate, d, what)
+
+
 def add_human(sc: Scenario, start, goal) -> Scenario:
     d = _data(sc)
     d["humans"]["fixed"].append({"start": _pt(start), "goal": _pt(goal)})
@@ -220,12 +241,19 @@ def _refused_as(fn, d, what: str) -> Scenario:
 
 
 def entity_point(sc: Scenario, ref: EntityRef) -> tuple[float, float]:
-    """The point that represents an entity (its centre, its goal, a wall's midpoint)."""
+    """The point that represents an entity (its centre, its goal, a wall's midpoint, a polygon's
+    centroid or a box's centre)."""
     kind, i = ref
     try:
         if kind == "obstacle":
             o = sc.obstacles.fixed[i]
             return o.x, o.y
+        if kind == "polygon":
+            p = sc.obstacles.polygons[i]
+            if hasattr(p, "box"):
+                return tuple(p.box.center)
+            c = shapely.Polygon(p.vertices()).centroid
+            return float(c.x), float(c.y)
         if kind == "wall":
             w = sc.walls[i]
             return (w.start[0] + w.end[0]) / 2, (w.start[1] + w.end[1]) / 2
@@ -237,7 +265,7 @@ def entity_point(sc: Scenario, ref: EntityRef) -> tuple[float, float]:
 
 
 def move(sc: Scenario, ref: EntityRef, xy) -> Scenario:
-    """Move an entity (a wall as a whole, by its midpoint) to ``xy``."""
+    """Move an entity (a wall as a whole, by its midpoint; a polygon by its centroid) to ``xy``."""
     d = _data(sc)
     kind, i = ref
     x, y = float(xy[0]), float(xy[1])
@@ -249,6 +277,13 @@ def move(sc: Scenario, ref: EntityRef, xy) -> Scenario:
         w = d["walls"][i]
         w["start"] = _pt((w["start"][0] + x - mx, w["start"][1] + y - my))
         w["end"] = _pt((w["end"][0] + x - mx, w["end"][1] + y - my))
+    elif kind == "polygon":
+        p = d["obstacles"]["polygons"][i]
+        if "box" in p:
+            p["box"]["center"] = [_r(x), _r(y)]
+        else:
+            cx, cy = entity_point(sc, ref)
+            p["polygon"] = [_pt((px + x - cx, py + y - cy)) for px, py in p["polygon"]]
     else:
         group = "humans" if kind.startswith("human") else "robots"
         d[group]["fixed"][i]["goal" if kind.endswith("_goal") else "start"] = [_r(x), _r(y)]
@@ -264,6 +299,8 @@ def delete(sc: Scenario, ref: EntityRef) -> Scenario:
         del d["obstacles"]["fixed"][i]
     elif kind == "wall":
         del d["walls"][i]
+    elif kind == "polygon":
+        del d["obstacles"]["polygons"][i]
     elif kind.startswith("human"):
         del d["humans"]["fixed"][i]
     else:
@@ -285,7 +322,8 @@ def clear(sc: Scenario) -> Scenario:
 
 
 def pick(sc: Scenario, xy, max_distance: float = PICK_DISTANCE) -> EntityRef | None:
-    """The entity nearest to a clicked point (surface distance), if within ``max_distance``."""
+    """The entity nearest to a clicked point (surface distance; 0 inside a polygon), if within
+    ``max_distance``."""
     x, y = float(xy[0]), float(xy[1])
     rr, hr = sc.sim.robot.radius, sc.sim.human.radius
     best: tuple[float, EntityRef] | None = None
@@ -306,4 +344,7 @@ def pick(sc: Scenario, xy, max_distance: float = PICK_DISTANCE) -> EntityRef | N
     if sc.walls:
         for i, d in enumerate(segment_distances(np.array([x, y]), np.array([[*w.start, *w.end] for w in sc.walls]))):
             consider(float(d), ("wall", i))
+    if sc.obstacles.polygons:
+        for i, d in enumerate(polygon_distances(np.array([x, y]), sc.polygon_vertices())):
+            consider(float(d), ("polygon", i))
     return None if best is None else best[1]

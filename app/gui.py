@@ -17,6 +17,7 @@ import viser
 
 from hamron import palette
 from hamron.sim.scenario import ScenarioError
+from hamron.sim.shapes import polygon_distances
 from hamron.sim.simulator import REWARD_TERMS
 
 from . import editor
@@ -34,11 +35,14 @@ TOOLS = {
     "none": "Off (orbit and pan the view)",
     "obstacle": "Add obstacle: click on the ground",
     "wall": "Add wall: click its two ends",
+    "box": "Add box: click one corner, then the opposite corner",
+    "polygon": "Add polygon: click its corners in order; click the first again (or Close polygon) to finish",
     "human": "Add human: click its start, then its goal",
     "robot": "Add robot: click its start, then its goal",
     "select": "Select: click an entity or a goal, drag it with the gizmo",
 }
-TWO_CLICK = ("wall", "human", "robot")
+TWO_CLICK = ("wall", "box", "human", "robot")
+CLOSE_DISTANCE = 0.3  # m: a polygon corner clicked this close to the first one closes the polygon
 
 Report = Callable[[str, str, Any], None]  # (level 'info' | 'error', text, client or None)
 
@@ -54,8 +58,10 @@ class EditorTools:
         self.tool = "none"
         self.radius = 0.4
         self.pending: tuple[float, float] | None = None
+        self.corners: list[tuple[float, float]] = []  # the polygon tool's corners so far
         self.selected: EntityRef | None = None
         self._marker = None
+        self._outline = None
         self._gizmo = None
         self.last_message = ""
 
@@ -69,6 +75,7 @@ class EditorTools:
             raise ValueError(f"unknown tool {tool!r}; tools: {', '.join(TOOLS)}")
         self.tool = tool
         self.pending = None
+        self.corners = []
         if tool != "select":
             self._select(None)
         if tool != "none":
@@ -92,17 +99,31 @@ class EditorTools:
                 self.sb.edit(lambda sc: editor.add_obstacle(sc, x, y, self.radius))
                 self._say("info", f"obstacle added at ({x:.2f}, {y:.2f}), radius {self.radius:.2f} m", client)
                 return True
+            if tool == "polygon":
+                if len(self.corners) >= 3 and math.dist((x, y), self.corners[0]) <= CLOSE_DISTANCE:
+                    return self.close_polygon(client)
+                try:
+                    self._check_first(tool, (x, y))
+                except EditError as e:  # one bad corner: the corners so far are kept
+                    self._say("error", str(e), client)
+                    return False
+                self.corners.append((x, y))
+                self._show_marker()
+                n = len(self.corners)
+                more = "click the next corner" if n < 3 else "click the next corner, or the first one (or Close polygon) to finish"
+                self._say("info", f"polygon: corner {n} at ({x:.2f}, {y:.2f}); {more}", client)
+                return False
             if tool in TWO_CLICK:
                 if self.pending is None:
                     self._check_first(tool, (x, y))
                     self.pending = (x, y)
                     self._show_marker()
-                    second = "the other end" if tool == "wall" else "the goal"
+                    second = {"wall": "the other end", "box": "the opposite corner"}.get(tool, "the goal")
                     self._say("info", f"{tool}: first point ({x:.2f}, {y:.2f}); now click {second}", client)
                     return False
                 a, self.pending = self.pending, None
                 self._show_marker()
-                op = {"wall": editor.add_wall, "human": editor.add_human, "robot": editor.add_robot}[tool]
+                op = {"wall": editor.add_wall, "box": editor.add_box, "human": editor.add_human, "robot": editor.add_robot}[tool]
                 self.sb.edit(lambda sc: op(sc, a, (x, y)))
                 self._say("info", f"{tool} added: ({a[0]:.2f}, {a[1]:.2f}) -> ({x:.2f}, {y:.2f})", client)
                 return True
@@ -119,17 +140,38 @@ class EditorTools:
             self._say("error", str(e), client)
         return False
 
+    def close_polygon(self, client=None) -> bool:
+        """Add the polygon of the corners clicked so far (at least 3); refused whole, with the
+        reason, when it is not a valid obstacle. Either way the corners are used up."""
+        if len(self.corners) < 3:
+            self._say("error", f"a polygon needs at least 3 corners, got {len(self.corners)} (Add polygon, then click its corners)", client)
+            return False
+        corners, self.corners = self.corners, []
+        self._show_marker()
+        try:
+            self.sb.edit(lambda sc: editor.add_polygon(sc, corners))
+        except EditError as e:
+            self._say("error", str(e), client)
+            return False
+        self._say("info", f"polygon of {len(corners)} corners added", client)
+        return True
+
     def _check_first(self, tool: str, p) -> None:
-        """Refuse an impossible first click at once (outside the arena, inside an obstacle)."""
+        """Refuse an impossible first click (a box's or polygon's corner: any click) at once:
+        outside the arena; for a body, inside an obstacle."""
         sc = self.sb.editable_scenario()
         half = sc.arena_size / 2
         if abs(p[0]) > half or abs(p[1]) > half:
             raise EditError(f"{tool} refused: ({p[0]:.2f}, {p[1]:.2f}) is outside the arena")
-        if tool != "wall":
+        if tool in ("human", "robot"):
             r = sc.sim.human.radius if tool == "human" else sc.sim.robot.radius
             for j, o in enumerate(sc.obstacles.fixed):
                 if math.dist(p, (o.x, o.y)) < o.radius + r:
                     raise EditError(f"{tool} refused: ({p[0]:.2f}, {p[1]:.2f}) is inside obstacles.fixed[{j}]")
+            if sc.obstacles.polygons:
+                for j, d in enumerate(polygon_distances(np.asarray(p, np.float64), sc.polygon_vertices())):
+                    if d < r:
+                        raise EditError(f"{tool} refused: ({p[0]:.2f}, {p[1]:.2f}) is inside obstacles.polygons[{j}]")
 
     def on_gizmo(self, event) -> None:
         """The transform gizmo moved: apply the move once, when the drag ends."""
@@ -194,17 +236,33 @@ class EditorTools:
         self.report(level, text, client)
 
     def _show_marker(self) -> None:
+        """A sphere on the first point of a two-click tool (or the polygon's first corner, the one
+        that closes it) and a line through the polygon's corners so far."""
         if self.server is None:
             return
-        if self.pending is None:
+        self._show_outline()
+        first = self.pending if self.pending is not None else (self.corners[0] if self.corners else None)
+        if first is None:
             if self._marker is not None:
                 self._marker.visible = False
             return
-        pos = (self.pending[0], self.pending[1], 0.05)
+        pos = (first[0], first[1], 0.05)
         if self._marker is None:
             self._marker = self.server.scene.add_icosphere("/editor/pending", radius=0.12, color=(20, 160, 20), position=pos)
         self._marker.position = pos
         self._marker.visible = True
+
+    def _show_outline(self) -> None:
+        if self._outline is not None:
+            self._outline.remove()
+            self._outline = None
+        if len(self.corners) >= 2:
+            c = np.asarray(self.corners, np.float32)
+            seg = np.zeros((len(c) - 1, 2, 3), np.float32)
+            seg[:, 0, :2], seg[:, 1, :2] = c[:-1], c[1:]
+            seg[..., 2] = 0.05
+            cols = np.broadcast_to(np.asarray((20, 160, 20), np.uint8), seg.shape).copy()
+            self._outline = self.server.scene.add_line_segments("/editor/pending_polygon", seg, cols, thickness=3.0, thickness_units="screen")
 
     def _select(self, ref: EntityRef | None) -> None:
         self.selected = ref
@@ -237,6 +295,8 @@ OVERLAY_LABELS = {
 TOOL_BUTTONS = {
     "obstacle": ("Add obstacle", viser.Icon.CIRCLE_PLUS),
     "wall": ("Add wall", viser.Icon.LINE),
+    "box": ("Add box", viser.Icon.SQUARE_PLUS),
+    "polygon": ("Add polygon", viser.Icon.POLYGON),
     "human": ("Add human", viser.Icon.USER_PLUS),
     "robot": ("Add robot", viser.Icon.ROBOT),
     "select": ("Select / drag", viser.Icon.POINTER),
@@ -318,6 +378,7 @@ class SandboxGui:
                 gui.add_button(label, icon=icon).on_click(lambda e, tool=tool: self._set_tool(tool, e.client))
             self.radius = gui.add_slider("Obstacle radius (m)", min=0.1, max=1.5, step=0.05, initial_value=self.tools.radius)
             self.radius.on_update(lambda e: self.tools.set_radius(self.radius.value))
+            gui.add_button("Close polygon", icon=viser.Icon.VECTOR_TRIANGLE).on_click(lambda e: self.tools.close_polygon(e.client))
             gui.add_button("Delete selected", icon=viser.Icon.TRASH, color="red").on_click(lambda e: self.tools.delete_selected(e.client))
             gui.add_button("Clear", icon=viser.Icon.ERASER).on_click(lambda e: self._guard(self.tools.clear, e.client))
             gui.add_button("Randomise", icon=viser.Icon.DICE).on_click(lambda e: self.tools.randomise(None, client=e.client))
