@@ -246,8 +246,9 @@ class SceneView:
             v, f = polygon_prisms(rings, OBSTACLE_HEIGHT)
             out = polygon_outlines(rings, OBSTACLE_HEIGHT + 0.005)
             return [
-                self.scene.add_mesh_simple("/world/polygons", v, f, color=OBSTACLE, material=MATERIAL, flat_shading=True,
-                                           cast_shadow=False, receive_shadow=False),
+                # One instance of a batched mesh: its colour goes the circles' way (per instance),
+                # so the two kinds of obstacle come out the same shade.
+                self._batched("/world/polygons", (v, f), 1, OBSTACLE, flat_shading=True),
                 self.scene.add_line_segments("/world/polygon_outlines", out, _tile(WALL, out), thickness=2.0, thickness_units="screen"),
             ]  # fmt: skip
 

@@ -258,3 +258,68 @@ def test_browser_trains_from_the_train_tab_and_opens_rerun(training_server):
 def state_if_run(api: httpx.Client, name: str, cond):
     r = api.get(f"/api/runs/{name}").json()
     return r if cond(r) else None
+
+
+@pytest.fixture
+def office_server(workspace):
+    """The real app on office (fixed polygons and boxes, two random boxes), robots on ORCA."""
+    from hamron_app.server import create_app
+
+    app = create_app("office", policy="orca", viser_port=free_port(), workspace=workspace)
+    with serving(app) as base:
+        yield app, base
+
+
+def test_browser_draws_the_office_polygons(office_server):
+    """Each polygon obstacle of office is drawn: a point on its top face shows the shade of a
+    circular obstacle's top in the browser's picture, and another colour once the polygon mesh
+    is hidden."""
+    assert CHROMIUM.exists(), "Debian chromium is missing: apt-get install -y chromium (CI's .ci/run installs it)"
+    import shapely
+    from hamron_app.scene import OBSTACLE_HEIGHT
+    from PIL import Image
+    from playwright.sync_api import sync_playwright
+
+    from hamron.palette import GROUND
+
+    app, base = office_server
+    api = httpx.Client(base_url=base, timeout=10)
+    viser_server, scene, sb = app.state.viser, app.state.scene, app.state.sandbox
+    # Nothing drawn over the furniture: overlays off (the world stays paused at its start).
+    scene.set_overlays(lidar=False, fov1=False, predictions=False, attention=False, trails=False, goals=False, labels=False)
+    rings = sb.sim.polygons(sb.state, 0)
+    assert len(rings) == 9 and len(scene.h["polygons"]) == 2
+    inside = [shapely.Polygon(r).point_on_surface() for r in rings]
+    inside.append(shapely.Point(sb.state.obstacles[0, 0, :2]))  # the top of a circular obstacle, last
+    ARTIFACTS.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
+        ctx = launch_chromium(pw, profile, 1280, 800)
+        try:
+            page = open_scene(ctx, api.get("/api/info").json()["viser_url"])
+            client = wait_for(lambda: next(iter(viser_server.get_clients().values()), None), 30, "the viser client")
+            wait_for(lambda: client.camera.image_width > 0, 30, "the client's camera")
+            box = page.locator("canvas").nth(1).bounding_box()
+            assert box is not None and box["width"] > 100
+            pixels = []
+            for p in inside:
+                u, v = project(client.camera, (p.x, p.y, OBSTACLE_HEIGHT))
+                pixels.append((round(box["x"] + u * box["width"] / client.camera.image_width), round(box["y"] + v * box["height"] / client.camera.image_height)))
+
+            def colours(name: str) -> np.ndarray:
+                time.sleep(3.0)  # SwiftShader draws a changed scene within a second or two
+                page.screenshot(path=str(ARTIFACTS / name))
+                img = np.asarray(Image.open(ARTIFACTS / name).convert("RGB")).astype(int)
+                return np.array([img[y, x] for x, y in pixels])  # [G, 3]
+
+            shown = colours("office_polygons_shown.png")
+            mesh, outline = scene.h["polygons"]
+            mesh.visible = outline.visible = False
+            hidden = colours("office_polygons_hidden.png")
+        finally:
+            ctx.close()
+    circle, shown, hidden = shown[-1], shown[:-1], hidden[:-1]
+    assert np.abs(circle - np.asarray(GROUND)).sum() > 40, circle  # the circle's top is not the ground
+    # Every polygon's top is drawn in the circles' shade (a body may stand in front of one).
+    assert (np.abs(shown - circle).sum(1) < 30).sum() >= len(rings) - 1, (shown, circle)
+    # ... and it was the polygon mesh: hidden, the same pixels show something else.
+    assert (np.abs(shown - hidden).sum(1) > 40).sum() >= len(rings) - 1, (shown, hidden)

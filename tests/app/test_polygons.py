@@ -196,7 +196,7 @@ def test_office_draws_every_polygon_once_and_a_tick_sends_none(make_client):
     k0 = len(rings[0])
     np.testing.assert_allclose(mesh.vertices[:k0, :2], rings[0], atol=1e-6)
     np.testing.assert_allclose(mesh.vertices[k0 : 2 * k0], np.c_[rings[0], np.full(k0, OBSTACLE_HEIGHT)], atol=1e-6)
-    assert tuple(mesh.color) == OBSTACLE
+    np.testing.assert_array_equal(mesh.batched_colors, [OBSTACLE])  # as the circles' instances
     np.testing.assert_allclose(outline.points[:, 0, :2], np.concatenate(rings), atol=1e-6)
     assert np.allclose(outline.points[..., 2], OBSTACLE_HEIGHT + 0.005)
     # The polygons are drawn as the mesh, not also as wall boxes: the walls node holds the walls.
