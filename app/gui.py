@@ -376,9 +376,9 @@ class SandboxGui:
             self.tool_md = gui.add_markdown(f"Tool: **{TOOLS['none']}**")
             for tool, (label, icon) in TOOL_BUTTONS.items():
                 gui.add_button(label, icon=icon).on_click(lambda e, tool=tool: self._set_tool(tool, e.client))
+            gui.add_button("Close polygon", icon=viser.Icon.VECTOR_TRIANGLE).on_click(lambda e: self.tools.close_polygon(e.client))
             self.radius = gui.add_slider("Obstacle radius (m)", min=0.1, max=1.5, step=0.05, initial_value=self.tools.radius)
             self.radius.on_update(lambda e: self.tools.set_radius(self.radius.value))
-            gui.add_button("Close polygon", icon=viser.Icon.VECTOR_TRIANGLE).on_click(lambda e: self.tools.close_polygon(e.client))
             gui.add_button("Delete selected", icon=viser.Icon.TRASH, color="red").on_click(lambda e: self.tools.delete_selected(e.client))
             gui.add_button("Clear", icon=viser.Icon.ERASER).on_click(lambda e: self._guard(self.tools.clear, e.client))
             gui.add_button("Randomise", icon=viser.Icon.DICE).on_click(lambda e: self.tools.randomise(None, client=e.client))
