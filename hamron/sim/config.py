@@ -78,6 +78,28 @@ class RewardConfig(_Strict):
     )
 
 
+class PlannerConfig(_Strict):
+    """Global waypoints (``hamron.sim.planner``): off in the paper's setting."""
+
+    enabled: bool = Field(
+        False,
+        description=(
+            "Plan a path on the static map for every robot; its observed goal becomes the waypoint"
+            " lookahead metres along the path and the potential reward follows the remaining path length."
+        ),
+    )
+    resolution: float = Field(0.1, ge=0.02, le=10, description="Side of the planning grid's cells (m).")
+    clearance: float = Field(0.05, ge=0, le=MAX_LENGTH, description="Margin kept from walls and obstacles beyond the robot radius (m).")
+    comfort: float = Field(
+        0.3, ge=0, le=MAX_LENGTH,
+        description="Further berth the path keeps from walls and obstacles where there is room (m); A* pays 4x inside it.",
+    )  # fmt: skip
+    lookahead: float = Field(1.5, gt=0, le=MAX_LENGTH, description="Arc length from the robot's closest path point to its waypoint (m).")
+    replan_distance: float = Field(
+        1.0, gt=0, le=MAX_LENGTH, description="A robot farther than this from its path gets a new one (m)."
+    )
+
+
 class SimConfig(_Strict):
     """Physics, sensing, reward and episode settings shared by every scenario."""
 
@@ -96,3 +118,4 @@ class SimConfig(_Strict):
     lidar: LidarConfig = Field(default_factory=LidarConfig)
     detection: DetectionConfig = Field(default_factory=DetectionConfig)
     reward: RewardConfig = Field(default_factory=RewardConfig)
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)

@@ -8,16 +8,16 @@ succeeded or collided) and ``truncated`` (a robot still running at max_steps) ar
 
 from __future__ import annotations
 
-from dataclasses import fields
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from hamron.sim.observation import STATE_DIM, Observation
+from hamron.sim.planner import Plans
 from hamron.sim.scenario import Scenario
 from hamron.sim.simulator import Simulator
-from hamron.sim.state import State
+from hamron.sim.state import ARRAY_FIELDS, State
 
 # State fields added after environment states were first saved (in training checkpoints), with
 # their dtype: an older state loads with them at zero ([E, R] each).
@@ -69,10 +69,13 @@ class VectorEnv:
         array}, "rng": the generator's bit-generator state}`` (plain data, for a checkpoint)."""
         if self.state is None:
             raise RuntimeError("call reset() before state_dict()")
-        return {
-            "state": {f.name: getattr(self.state, f.name).copy() for f in fields(State)},
+        d = {
+            "state": {name: getattr(self.state, name).copy() for name in ARRAY_FIELDS},
             "rng": self.rng.bit_generator.state,
         }
+        if self.state.plans is not None:
+            d["plans"] = self.state.plans.arrays()
+        return d
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         """Continue from :meth:`state_dict`'s ``d``: the next ``step`` is the one that would have
@@ -80,16 +83,23 @@ class VectorEnv:
 
         A ``d`` saved before a counter existed (``LATER_FIELDS``) loads with that counter at zero
         and its flag off: the steps go on as before, and only the robot-episodes then running
-        count from the restore."""
+        count from the restore. A ``d`` without paths, for a scenario that plans, gets new paths
+        from where the robots stand."""
         saved = d["state"]
-        arrays = {f.name: np.array(saved[f.name], copy=True) for f in fields(State) if f.name in saved}
-        missing = [f.name for f in fields(State) if f.name not in saved]
+        arrays = {name: np.array(saved[name], copy=True) for name in ARRAY_FIELDS if name in saved}
+        missing = [name for name in ARRAY_FIELDS if name not in saved]
         if set(missing) - set(LATER_FIELDS):
             raise KeyError(f"environment state lacks {sorted(set(missing) - set(LATER_FIELDS))}")
         shape = arrays["ep_intrusions"].shape  # [E, R], as every counter
         for name in missing:
             arrays[name] = np.zeros(shape, LATER_FIELDS[name])
         self.state = State(**arrays)
+        if self.sim.planner is not None:
+            if "plans" in d:
+                self.state.plans = Plans(**{k: np.array(v, copy=True) for k, v in d["plans"].items()})
+            else:
+                self.state.plans = self.sim.empty_plans()
+                self.sim.plan_envs(self.state, np.arange(self.num_envs))
         self.rng.bit_generator.state = d["rng"]
 
     def step(self, actions: np.ndarray) -> tuple[Observation, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:

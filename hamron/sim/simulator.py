@@ -32,7 +32,8 @@ from hamron.sim.detection import (
 )
 from hamron.sim.dynamics import AdvanceParams, AdvanceState, Motion, Outcomes, advance, intrinsic_state, robot_velocity
 from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
-from hamron.sim.observation import STATE_DIM, Observation, lidar_angles, node_dim
+from hamron.sim.observation import STATE_DIM, Observation, S, lidar_angles, node_dim
+from hamron.sim.planner import MAX_PATH_POINTS, Plans, blocked_grid, follow_paths, grid_size, plan_path
 from hamron.sim.scenario import Scenario
 from hamron.sim.shapes import StaticMap, ring_edges
 from hamron.sim.social_force import Crowd, Surroundings, social_force_params, social_force_velocity
@@ -155,6 +156,8 @@ class Simulator:
         self.robot_clearance = RobotClearance(
             min_goal_distance=float(cfg.robot.min_goal_distance), human_margin=SPAWN_HUMAN_MARGIN
         )
+        self.planner = cfg.planner if cfg.planner.enabled else None
+        self.plan_cells = grid_size(scenario.arena_size, cfg.planner.resolution) if self.planner else 0
 
     # ------------------------------------------------------------------ reset
     def reset(self, rng: np.random.Generator) -> tuple[State, Observation]:
@@ -192,7 +195,16 @@ class Simulator:
             intruding=z((E, R), bool),
             ep_intrusions_pred=z((E, R), np.int64),
             intruding_pred=z((E, R), bool),
+            plans=self.empty_plans() if self.planner else None,
         )
+
+    def empty_plans(self) -> Plans:
+        E, R, n = self.num_envs, self.R, self.plan_cells
+        return Plans(
+            grid=np.zeros((E, n, n), np.uint8), path=np.zeros((E, R, MAX_PATH_POINTS, 2)),
+            count=np.full((E, R), 2, np.int64), progress=np.zeros((E, R)), remaining=np.zeros((E, R)),
+            waypoint=np.zeros((E, R, 2)),
+        )  # fmt: skip
 
     def _reset_envs(self, st: State, envs: np.ndarray, rng: np.random.Generator) -> None:
         """Draw a new episode for environments ``envs`` in place. A layout in which some entity
@@ -211,6 +223,8 @@ class Simulator:
         for _ in range(LAYOUT_TRIES):
             failed, reason = self._draw_layout(st, pending, rng)
             if not failed.any():
+                if self.planner:
+                    self.plan_envs(st, envs)
                 return
             pending = pending[failed]
         raise GenerationError(f"{reason} (in {LAYOUT_TRIES} fresh layouts)")
@@ -303,6 +317,40 @@ class Simulator:
     def _layout(self, st: State) -> tuple:
         return Layout.pack(obstacles=st.obstacles, walls=st.walls, polygons=self.polygon_offsets, half=self.half)
 
+    # ------------------------------------------------------------- planning
+    def plan_envs(self, st: State, envs: np.ndarray) -> None:
+        """The planning grid of environments ``envs`` from their static map, and a path for each
+        of their robots from where it stands (``hamron.sim.planner``)."""
+        cfg = self.planner
+        inflation = self.cfg.robot.radius + cfg.clearance
+        for e in envs:
+            st.plans.grid[e] = blocked_grid(self.static_map(st, int(e)), self.half, cfg.resolution, inflation, cfg.comfort)
+        self.plan_robots(st, np.repeat(envs, self.R), np.tile(np.arange(self.R), len(envs)))
+
+    def plan_robots(self, st: State, rows_e: np.ndarray, rows_k: np.ndarray) -> None:
+        """A new path for robots ``rows_k`` of envs ``rows_e`` from where they stand to their goal."""
+        pl, res = st.plans, self.planner.resolution
+        which = np.zeros(pl.count.shape, bool)
+        for e, k in zip(rows_e, rows_k, strict=True):
+            pts = plan_path(pl.grid[e], st.robot_pos[e, k], st.robot_goal[e, k], self.half, res)
+            pl.path[e, k, : len(pts)] = pts
+            pl.path[e, k, len(pts) :] = pts[-1]
+            pl.count[e, k] = len(pts)
+            pl.progress[e, k] = 0.0
+            which[e, k] = True
+        self._follow(st, which)
+
+    def _follow(self, st: State, which: np.ndarray) -> np.ndarray:
+        """Update the closest points, remaining lengths and waypoints of robots ``which`` [E, R];
+        returns every robot's distance to its path (0 where not ``which``)."""
+        pl = st.plans
+        deviation = np.zeros(which.shape)
+        follow_paths(
+            pl.path, pl.count, st.robot_pos, which, float(self.planner.lookahead), pl.progress, pl.remaining,
+            pl.waypoint, deviation,
+        )  # fmt: skip
+        return deviation
+
     # ------------------------------------------------------------ geometry out
     def polygons(self, state: State, env: int = 0) -> list[np.ndarray]:
         """Every polygon obstacle of environment ``env`` in ``state`` (a reset's or any later
@@ -379,6 +427,13 @@ class Simulator:
             success=success, collided=collided, truncated=truncated, outcome=outcome, potential=potential
         )
         advance(Motion.pack(velocity=v, toi=toi, hit=hit), self.advance_params, robots, outcomes)
+        if self.planner:  # eq. 3 along the path; a robot that strayed from its path gets a new one
+            before = st.plans.remaining.copy()
+            strayed = self._follow(st, active) > self.planner.replan_distance
+            potential[active] = before[active] - st.plans.remaining[active]
+            e_s, k_s = np.nonzero(strayed & ~(success | collided))
+            if len(e_s):
+                self.plan_robots(st, e_s, k_s)
         st.human_pos += hdisp
         st.human_vel = hv
         refresh_human_goals(rng, self._humans(st), self._layout(st), self.human_motion, self.goal_rules)
@@ -458,6 +513,8 @@ class Simulator:
         for i in range(self.R):
             ok = node[i] >= 0
             st.seen[e[ok], i, node[i, ok]] = False
+        if self.planner:
+            self.plan_robots(st, e, k)
 
     # ---------------------------------------------------------------- observe
     def _observe(self, st: State, envs: np.ndarray | None = None) -> tuple[Observation, np.ndarray]:
@@ -491,9 +548,10 @@ class Simulator:
             st.seen[envs], st.seen_pos[envs] = sub.seen, sub.seen_pos
             st.intruding[envs], st.intruding_pred[envs] = sub.intruding, sub.intruding_pred
         state = np.empty((E, R, STATE_DIM), np.float32)
-        intrinsic_state(
-            sub.robot_pos, sub.robot_vel, sub.robot_yaw, sub.robot_goal, sub.robot_radius, sub.robot_speed, state
-        )
+        goal = sub.robot_goal if self.planner is None else sub.plans.waypoint  # the planner's goal: its waypoint
+        intrinsic_state(sub.robot_pos, sub.robot_vel, sub.robot_yaw, goal, sub.robot_radius, sub.robot_speed, state)
+        if self.planner:
+            state[..., S["goal_dist"]] = sub.plans.remaining
         obs = Observation(
             lidar=lidar.astype(np.float32), state=state, nodes=nodes, mask=mask, active=sub.robot_active.copy()
         )

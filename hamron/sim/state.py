@@ -12,6 +12,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from hamron.sim.planner import Plans
+
 # Robot-episode outcomes (``StepOut.outcome``).
 RUNNING, SUCCESS, COLLISION_HUMAN, COLLISION_ROBOT, COLLISION_OBSTACLE, COLLISION_WALL, TIMEOUT = range(7)
 OUTCOME_NAMES = ("running", "success", "collision_human", "collision_robot", "collision_obstacle", "collision_wall", "timeout")  # fmt: skip
@@ -44,14 +46,20 @@ class State:
     intruding: np.ndarray  # [E, R] bool: within intrusion distance of a human now
     ep_intrusions_pred: np.ndarray  # [E, R] int64 steps begun inside a detected human's predicted disc
     intruding_pred: np.ndarray  # [E, R] bool: inside a detected human's k-th predicted disc now, k = 1..horizon
+    plans: Plans | None = None  # global paths (``SimConfig.planner``); None when the planner is off
 
     @property
     def num_envs(self) -> int:
         return self.robot_pos.shape[0]
 
     def copy(self) -> State:
-        return State(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
+        plans = None if self.plans is None else self.plans.copy()
+        return State(**{name: getattr(self, name).copy() for name in ARRAY_FIELDS}, plans=plans)
 
     def select_many(self, envs: np.ndarray) -> State:
         """A copy of environments ``envs`` (index array) as their own batch."""
-        return State(**{f.name: getattr(self, f.name)[envs] for f in fields(self)})
+        plans = None if self.plans is None else self.plans.select(envs)
+        return State(**{name: getattr(self, name)[envs] for name in ARRAY_FIELDS}, plans=plans)
+
+
+ARRAY_FIELDS = tuple(f.name for f in fields(State) if f.name != "plans")  # every field but ``plans``

@@ -55,7 +55,7 @@ def test_state_dict_restores_into_a_fresh_environment():
     for x, y in zip(run(a, actions), run(b, actions), strict=True):
         np.testing.assert_array_equal(x, y)
     d = a.state_dict()
-    assert set(d["state"]) == {f.name for f in fields(State)}
+    assert set(d["state"]) == {f.name for f in fields(State)} - {"plans"}  # paths: only when planning
     with pytest.raises(RuntimeError, match="reset"):
         VectorEnv(scenario(), num_envs=2).state_dict()
 

@@ -1,0 +1,252 @@
+"""Global waypoints: a path on the static map from each robot to its goal, and a point along it.
+
+A local policy cannot find a door it cannot see; a navigation stack pairs it with a global
+planner on the static map. Per environment reset (the map: walls, circles and polygons, never
+humans or robots) and per robot start and goal:
+
+1. ``blocked_grid``: cells of side ``resolution``, BLOCKED where the centre lies within
+   ``radius + clearance`` of a wall or an obstacle and NEAR within a further ``comfort``, from
+   shapely (the static parts buffered and merged, then ``intersects_xy`` over the centres).
+2. ``plan_path``: A* on that grid (8-connected, `pyastar2d`'s C++ search: about 0.02-0.3 ms on
+   a 120 x 120 grid, where scipy's Dijkstra or scikit-fmm's fast marching fill the whole grid in
+   1-2 ms and networkx's pure-Python A* takes about 25 ms; ``docs/design.md``, "Global
+   waypoints"; a NEAR cell costs 4, so the path keeps to the middle of a passage), then
+   pulled straight: a corner is kept only where the straight line past it would cross a cell
+   worse than its ends' (a path pulled taut against the grown obstacles would graze their
+   corners, and a robot steering at a waypoint ahead cuts corners). The path runs from the exact start to the exact goal; a start
+   or goal inside the inflated margin is joined to its nearest free cell; a goal that cannot
+   be reached gets the straight line.
+3. ``follow_paths`` (compiled, every step): each robot's closest point on its path (searched in
+   a window of arc length around its last one, so a path that doubles back past a wall is not
+   short-cut), the *remaining path length* (the path beyond that point plus the robot's
+   distance to it) and the *waypoint* (the point ``lookahead`` further along the path, the goal
+   near the end). The potential reward (eq. 3) follows the remaining length, the observation's
+   goal is the waypoint; a robot farther than ``replan_distance`` from its path gets a new one.
+
+Paths are stored padded to ``MAX_PATH_POINTS`` corners (``Plans``); a longer one (only in
+mazes) keeps an even subset of its corners.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+import pyastar2d
+import shapely
+from numba import njit
+
+from hamron.sim.shapes import StaticMap
+
+__all__ = ["MAX_PATH_POINTS", "Plans", "blocked_grid", "follow_paths", "path_length", "plan_path"]
+
+MAX_PATH_POINTS = 64
+_BACK = 1.0  # m of arc behind a robot's last closest point where the next one is searched
+_QUAD_SEGS = 8  # a buffered circle is a 32-gon: its edge is within 0.5% of the radius
+
+
+@dataclass
+class Plans:
+    """Every robot's path and where it stands on it; part of ``State`` when the planner is on."""
+
+    grid: np.ndarray  # [E, n, n] uint8 ``blocked_grid``: cell (row y, column x) FREE, NEAR or BLOCKED
+    path: np.ndarray  # [E, R, P, 2] corners of each robot's path (m, world frame), padded with the goal
+    count: np.ndarray  # [E, R] int64 corners in use (>= 2)
+    progress: np.ndarray  # [E, R] arc length of the robot's closest point on its path (m)
+    remaining: np.ndarray  # [E, R] remaining path length (m)
+    waypoint: np.ndarray  # [E, R, 2] the point lookahead metres along the path (m, world frame)
+
+    def copy(self) -> Plans:
+        return Plans(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
+
+    def select(self, envs: np.ndarray) -> Plans:
+        return Plans(**{f.name: getattr(self, f.name)[envs] for f in fields(self)})
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name).copy() for f in fields(self)}
+
+
+def grid_size(arena_size: float, resolution: float) -> int:
+    return int(math.ceil(arena_size / resolution - 1e-9))
+
+
+FREE, NEAR, BLOCKED = 0, 1, 2  # planning grid cells: room to spare, within the comfort band, too close
+NEAR_COST = 4.0  # A*'s cost of crossing a NEAR cell, against 1 for a FREE one
+
+
+def _grown(static_map: StaticMap, by: float) -> shapely.Geometry:
+    """The walls and obstacles grown by ``by`` (m), as one prepared area."""
+    m = static_map
+    parts = [shapely.buffer(m.walls, by, quad_segs=_QUAD_SEGS)]
+    if len(m.polygons):
+        parts.append(shapely.buffer(m.polygons, by, quad_segs=_QUAD_SEGS))
+    if len(m.circles):
+        parts.append(shapely.buffer(shapely.points(m.circles[:, :2]), m.circles[:, 2] + by, quad_segs=_QUAD_SEGS))
+    area = shapely.union_all(np.concatenate(parts))
+    shapely.prepare(area)
+    return area
+
+
+def blocked_grid(static_map: StaticMap, half: float, resolution: float, inflation: float, comfort: float = 0.0) -> np.ndarray:
+    """``[n, n]`` uint8, row i and column j the cell centred at ``(-half + (j + 1/2) res,
+    -half + (i + 1/2) res)``: ``BLOCKED`` where the centre is within ``inflation`` of a wall (the
+    borders included) or an obstacle, ``NEAR`` within ``inflation + comfort``, else ``FREE``."""
+    n = grid_size(2 * half, resolution)
+    c = -half + (np.arange(n) + 0.5) * resolution
+    x, y = np.meshgrid(c, c)
+    grid = np.zeros((n, n), np.uint8)
+    if comfort > 0:
+        grid[shapely.intersects_xy(_grown(static_map, inflation + comfort), x, y)] = NEAR
+    grid[shapely.intersects_xy(_grown(static_map, inflation), x, y)] = BLOCKED
+    return grid
+
+
+def _cell(p: np.ndarray, half: float, resolution: float, n: int) -> tuple[int, int]:
+    j = min(max(int((p[0] + half) / resolution), 0), n - 1)
+    i = min(max(int((p[1] + half) / resolution), 0), n - 1)
+    return i, j
+
+
+def _nearest_free(grid: np.ndarray, cell: tuple[int, int]) -> tuple[int, int] | None:
+    if grid[cell] != BLOCKED:
+        return cell
+    free = np.argwhere(grid != BLOCKED)
+    if not len(free):
+        return None
+    k = int(np.argmin(((free - np.array(cell)) ** 2).sum(1)))
+    return int(free[k, 0]), int(free[k, 1])
+
+
+@njit(cache=True)
+def _sees(grid, ax, ay, bx, by, half, res):
+    """True when the segment a-b crosses no cell worse than its two ends' (FREE or NEAR; never
+    a BLOCKED one), sampled every quarter cell: a shortcut between FREE cells keeps out of the
+    comfort band, one inside a narrow passage may cross it."""
+    n = grid.shape[0]
+    limit = FREE
+    for px, py in ((ax, ay), (bx, by)):
+        j = int((px + half) / res)
+        i = int((py + half) / res)
+        if 0 <= i < n and 0 <= j < n:
+            limit = max(limit, min(grid[i, j], NEAR))
+    length = math.hypot(bx - ax, by - ay)
+    steps = int(length / (0.25 * res)) + 1
+    for s in range(steps + 1):
+        f = s / steps
+        j = int((ax + f * (bx - ax) + half) / res)
+        i = int((ay + f * (by - ay) + half) / res)
+        if 0 <= i < n and 0 <= j < n and grid[i, j] > limit:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _pull_taut(grid, pts, half, res):
+    """Indices of the corners kept: from each kept corner, the last point it sees (``_sees``)."""
+    k = pts.shape[0]
+    keep = np.empty(k, np.int64)
+    keep[0] = 0
+    m = 1
+    i = 0
+    while i < k - 1:
+        j = i + 1
+        while j + 1 < k and _sees(grid, pts[i, 0], pts[i, 1], pts[j + 1, 0], pts[j + 1, 1], half, res):
+            j += 1
+        keep[m] = j
+        m += 1
+        i = j
+    return keep[:m]
+
+
+def plan_path(grid: np.ndarray, start, goal, half: float, resolution: float) -> np.ndarray:
+    """The path ``[k, 2]`` (k >= 2, m) from ``start`` to ``goal`` on ``blocked_grid``'s grid."""
+    start = np.asarray(start, np.float64)
+    goal = np.asarray(goal, np.float64)
+    n = grid.shape[0]
+    s = _nearest_free(grid, _cell(start, half, resolution, n))
+    g = _nearest_free(grid, _cell(goal, half, resolution, n))
+    cells = None
+    if s is not None and g is not None:
+        weights = np.array([1.0, NEAR_COST, np.inf], np.float32)[grid]
+        cells = pyastar2d.astar_path(weights, s, g, allow_diagonal=True)
+    if cells is None:
+        return np.stack([start, goal])
+    centres = -half + (np.asarray(cells, np.float64)[:, ::-1] + 0.5) * resolution  # (row, col) -> (x, y)
+    pts = np.concatenate([start[None], centres, goal[None]])
+    pts = pts[_pull_taut(grid, pts, half, resolution)]
+    if len(pts) > MAX_PATH_POINTS:
+        pts = pts[np.unique(np.linspace(0, len(pts) - 1, MAX_PATH_POINTS).round().astype(np.int64))]
+    return pts
+
+
+def path_length(pts: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=-1).sum())
+
+
+@njit(cache=True)
+def follow_paths(path, count, pos, active, lookahead, progress, remaining, waypoint, deviation):
+    """Closest point, remaining length and waypoint of every active robot (module docstring).
+
+    path [E, R, P, 2], count [E, R], pos [E, R, 2], active [E, R] in; progress [E, R] read and
+    updated; remaining [E, R], waypoint [E, R, 2], deviation [E, R] (distance to the path)
+    written where active.
+    """
+    E, R = count.shape
+    for e in range(E):
+        for r in range(R):
+            if not active[e, r]:
+                continue
+            px = pos[e, r, 0]
+            py = pos[e, r, 1]
+            k = count[e, r]
+            lo = progress[e, r] - _BACK
+            hi = progress[e, r] + lookahead + 1.0
+            best = math.inf
+            best_s = 0.0
+            s0 = 0.0
+            total = 0.0
+            for q in range(k - 1):
+                ax = path[e, r, q, 0]
+                ay = path[e, r, q, 1]
+                ux = path[e, r, q + 1, 0] - ax
+                uy = path[e, r, q + 1, 1] - ay
+                seg = math.sqrt(ux * ux + uy * uy)
+                s1 = s0 + seg
+                if s1 >= lo and s0 <= hi:
+                    t = ((px - ax) * ux + (py - ay) * uy) / (seg * seg) if seg > 0.0 else 0.0
+                    t = min(max(t, 0.0), 1.0)
+                    dx = px - (ax + t * ux)
+                    dy = py - (ay + t * uy)
+                    d2 = dx * dx + dy * dy
+                    if d2 < best:
+                        best = d2
+                        best_s = s0 + t * seg
+                s0 = s1
+            total = s0
+            if best == math.inf:  # the window missed the path (cannot happen for s in [0, total])
+                best_s = progress[e, r]
+                best = (px - path[e, r, k - 1, 0]) ** 2 + (py - path[e, r, k - 1, 1]) ** 2
+            progress[e, r] = best_s
+            d = math.sqrt(best)
+            deviation[e, r] = d
+            remaining[e, r] = total - best_s + d
+            # the waypoint: lookahead further along the path, the goal beyond its end
+            target = best_s + lookahead
+            wx = path[e, r, k - 1, 0]
+            wy = path[e, r, k - 1, 1]
+            s0 = 0.0
+            for q in range(k - 1):
+                ax = path[e, r, q, 0]
+                ay = path[e, r, q, 1]
+                ux = path[e, r, q + 1, 0] - ax
+                uy = path[e, r, q + 1, 1] - ay
+                seg = math.sqrt(ux * ux + uy * uy)
+                if s0 + seg >= target and seg > 0.0:
+                    f = (target - s0) / seg
+                    wx = ax + f * ux
+                    wy = ay + f * uy
+                    break
+                s0 += seg
+            waypoint[e, r, 0] = wx
+            waypoint[e, r, 1] = wy
