@@ -30,11 +30,15 @@ def _scenario(args):
 
 def cmd_simulate(args) -> int:
     from hamron.evaluate import evaluate
+    from hamron.policy.base import scenario_for
     from hamron.policy.registry import load_policy
     from hamron.sim.metrics import format_table, metrics_to_json
 
     sc = _scenario(args)
+    if args.waypoints:
+        sc = sc.with_planner(sc.sim.planner.model_copy(update={"enabled": True}))
     policy = load_policy(args.policy, sc.sim, deterministic=not args.stochastic, checkpoints=_workspace(args).checkpoints)
+    sc = scenario_for(policy, sc)
     t0 = time.perf_counter()
     log = evaluate(policy, sc, episodes=args.episodes, seed=args.seed)
     wall = time.perf_counter() - t0
@@ -42,7 +46,7 @@ def cmd_simulate(args) -> int:
     if args.json:
         out = {
             "scenario": sc.name, "robots": sc.num_robots, "humans": sc.num_humans,
-            "obstacles": sc.num_obstacles, "policy": args.policy, "episodes": args.episodes,
+            "obstacles": sc.num_obstacles, "waypoints": sc.sim.planner.enabled, "policy": args.policy, "episodes": args.episodes,
             "seed": args.seed, "robot_episodes": len(log), "wall_time_s": round(wall, 3),
             "metrics": metrics_to_json(metrics),
         }  # fmt: skip
@@ -51,6 +55,7 @@ def cmd_simulate(args) -> int:
         title = (
             f"{sc.name}: {sc.num_robots} robots, {sc.num_humans} humans, {sc.num_obstacles} obstacles"
             + (f", {sc.num_polygons} polygons" if sc.num_polygons else "")
+            + (", global waypoints" if sc.sim.planner.enabled else "")
             + f"; policy {args.policy}; {args.episodes} episodes (seed {args.seed}), {len(log)} robot-episodes,"
             f" {wall:.1f} s"
         )
@@ -113,6 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=20)
     s.add_argument("--seed", type=int, default=0, help="evaluation seed")
     s.add_argument("--stochastic", action="store_true", help="sample a learned policy's actions (default: deterministic)")
+    s.add_argument(
+        "--waypoints", action="store_true",
+        help="turn the global planner on: every policy steers at waypoints along a planned path (a checkpoint trained with it always does)",
+    )  # fmt: skip
     s.add_argument("--json", action="store_true", help="print the metrics as JSON")
     add_workspace_argument(s)
     s.set_defaults(func=cmd_simulate)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hamron.policy.base import Policy
+from hamron.policy.base import Policy, scenario_for
 from hamron.sim.env import VectorEnv
 from hamron.sim.metrics import EpisodeLog
 from hamron.sim.scenario import Scenario
@@ -18,9 +18,11 @@ MAX_BATCH = 100
 
 
 def evaluate(policy: Policy, scenario: Scenario, episodes: int, seed: int = 0, batch: int = MAX_BATCH) -> EpisodeLog:
-    """Run ``episodes`` episodes; returns the log of every robot-episode."""
+    """Run ``episodes`` episodes; returns the log of every robot-episode. A policy trained with
+    the global planner runs with it (``scenario_for``)."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
+    scenario = scenario_for(policy, scenario)
     log = EpisodeLog(dt=scenario.sim.dt)
     done_total, b = 0, 0
     while done_total < episodes:

@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from hamron.sim.config import SimConfig
+from hamron.sim.config import PlannerConfig, SimConfig
 from hamron.sim.observation import Observation
 
 # The architectures of learned policies (built by hamron.policy.networks; named here, without
@@ -25,6 +25,9 @@ class Policy(ABC):
     """Maps a batch of observations to a batch of robot-frame velocity commands."""
 
     name: str = "policy"
+    # The global planner a policy was trained with (``SimConfig.planner``), which it needs
+    # wherever it runs: its observed goal is the waypoint. None: it steers at the goal itself.
+    planner: PlannerConfig | None = None
 
     def __init__(self, sim: SimConfig):
         self.sim = sim
@@ -38,3 +41,9 @@ class Policy(ABC):
     @abstractmethod
     def act(self, obs: Observation) -> np.ndarray:
         """Return actions ``[B, 2]`` (robot frame, m/s) for a flat observation batch ``[B]``."""
+
+
+def scenario_for(policy: Policy, scenario):
+    """``scenario`` as ``policy`` must see it: with the planner the policy was trained with
+    turned on, whatever the scenario file says (a :class:`~hamron.sim.scenario.Scenario`)."""
+    return scenario if policy.planner is None else scenario.with_planner(policy.planner)

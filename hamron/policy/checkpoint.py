@@ -36,7 +36,7 @@ import torch
 from hamron.files import atomic_write
 from hamron.policy.learned import LearnedPolicy
 from hamron.policy.networks import DEFAULT_ARCH, build_network, parse_network_config
-from hamron.sim.config import SimConfig
+from hamron.sim.config import PlannerConfig, SimConfig
 from hamron.workspace import POLICY_FILE, TRAINING_FILE  # re-exported: the files of checkpoint and run folders
 
 FORMAT_VERSION = 2  # 2: safe (tensors and plain data only); 1: pickled numpy arrays
@@ -222,7 +222,18 @@ def load_checkpoint_policy(path: Path, sim: SimConfig, device: str = "cpu", dete
     net = build_net(data, path)
     check_compatible(net.cfg, sim, path)
     arch = data.get("arch", DEFAULT_ARCH)
-    return LearnedPolicy(sim, net, deterministic=deterministic, device=device, name=f"{arch}:{Path(path).name}")
+    policy = LearnedPolicy(sim, net, deterministic=deterministic, device=device, name=f"{arch}:{Path(path).name}")
+    policy.planner = trained_planner(data)
+    return policy
+
+
+def trained_planner(data: dict[str, Any]) -> PlannerConfig | None:
+    """The global planner a checkpoint's network was trained with, if it was (its training
+    scenario's ``sim.planner``; files from before the planner existed: none)."""
+    planner = data.get("scenario", {}).get("sim", {}).get("planner")
+    if not planner or not planner.get("enabled"):
+        return None
+    return PlannerConfig.model_validate(planner)
 
 
 # --------------------------------------------------------------- conversion

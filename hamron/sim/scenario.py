@@ -25,7 +25,7 @@ import shapely
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, model_validator
 
 from hamron.files import atomic_write_text
-from hamron.sim.config import SimConfig
+from hamron.sim.config import PlannerConfig, SimConfig
 from hamron.sim.shapes import StaticMap, box_vertices, polygon_problem, ring_ccw
 from hamron.workspace import Workspace, scenario_entries
 
@@ -295,6 +295,10 @@ class Scenario(_Strict):
             raise ValueError("robots: need at least one robot")
         fixed = self.robots.fixed[:n]
         return self.model_copy(update={"robots": Robots(count=n - len(fixed), fixed=fixed)}).revalidate()
+
+    def with_planner(self, planner: PlannerConfig) -> Scenario:
+        """The same scenario with these global-planner settings (``SimConfig.planner``)."""
+        return self.model_copy(update={"sim": self.sim.model_copy(update={"planner": planner})})
 
     def revalidate(self) -> Scenario:
         return Scenario.model_validate(self.model_dump())

@@ -19,6 +19,10 @@ class TrainConfig(BaseModel):
     )
     scenario: str = Field("paper_default", description="Scenario name (shipped, or scenarios/NAME.json in the current folder) or JSON file.")
     robots: int | None = Field(3, ge=1, description="Robots per environment (None: the scenario's).")
+    waypoints: bool = Field(
+        False,
+        description="Turn the global planner on (sim.planner.enabled) in the training scenario: the robots steer at waypoints along a path on the static map, and the checkpoint takes it wherever it runs (docs/design.md, Global waypoints).",
+    )
     total_steps: int = Field(10_000_000, ge=1, description="Training budget in robot-steps (agent transitions).")
     seed: int = Field(0, ge=0, le=SEED_MAX, description="Seed of the environments, the network initialisation and sampling.")
     device: str = Field("cpu", description="Torch device: 'cpu', 'cuda' or 'auto' (a GPU when present).")

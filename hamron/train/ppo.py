@@ -259,6 +259,8 @@ class Trainer:
             scenario = load_scenario(cfg.scenario)
             if cfg.robots is not None:
                 scenario = scenario.with_robots(cfg.robots)
+        if cfg.waypoints:
+            scenario = scenario.with_planner(scenario.sim.planner.model_copy(update={"enabled": True}))
         self.scenario = scenario
         self.rank, self.world = rank, cfg.workers
         seed = worker_seed(cfg.seed, rank)
