@@ -2,7 +2,7 @@
 
 Prints, for E in {1, 16, 256} environments, environment steps/s and robot-steps/s with random
 actions (auto-resets and respawns included), the time of one LiDAR scan and of one social-force
-update. With ``--boxes N`` every figure is also taken on paper_default with N random boxes added
+update, and the global planner's cost per reset. With ``--boxes N`` every figure is also taken on paper_default with N random boxes added
 (``obstacles.random_boxes``), in the same process, printed beside the plain one; ``--repeats K``
 alternates the two K times and keeps each one's best (for a busy machine). Compilation is done
 before timing. Run: ``python bench/sim_bench.py [--seconds S] [--boxes 5] [--repeats 3]``;
@@ -88,6 +88,30 @@ def bench_social_force(num_envs: int, repeats: int, boxes: int = 0) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
+def bench_planning(name: str, repeats: int = 30) -> tuple[float, float, float]:
+    """Seconds of one environment reset of ``name`` with the global planner on and off (the
+    planning grid and 3 robots' paths are the difference), and of one path alone."""
+    from hamron.sim.planner import plan_path
+    from hamron.sim.simulator import Simulator
+
+    sc = load_scenario(name)
+    times = []
+    for enabled in (True, False):
+        sim = Simulator(sc.with_planner(sc.sim.planner.model_copy(update={"enabled": enabled})), 1)
+        rng = np.random.default_rng(0)
+        sim.reset(rng)  # compilation
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            st, _ = sim.reset(rng)
+        times.append((time.perf_counter() - t0) / repeats)
+    sim = Simulator(sc.with_planner(sc.sim.planner.model_copy(update={"enabled": True})), 1)
+    st, _ = sim.reset(np.random.default_rng(0))
+    t0 = time.perf_counter()
+    for k in range(repeats):
+        plan_path(st.plans.grid[0], st.robot_pos[0, k % sim.R], st.robot_goal[0, k % sim.R], sim.half, sc.sim.planner.resolution)
+    return times[0], times[1], (time.perf_counter() - t0) / repeats
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seconds", type=float, default=3.0)
@@ -128,6 +152,10 @@ def main() -> None:
     sf256 = best(lambda b: bench_social_force(256, 100, b) / 256 * 1e6, min)
     print(f"one social-force update (15 humans, call included){head}: E=1 {row(sf1, '.1f')} us;"
           f" E=256 {row(sf256, '.2f')} us per environment")
+    for name in ("doorway", "procedural"):
+        on, off, path = bench_planning(name)
+        print(f"global planner on {name}: one reset {on * 1e3:.2f} ms with it, {off * 1e3:.2f} ms without"
+              f" (planning {1e3 * (on - off):.2f} ms: the grid and 3 paths); one path {path * 1e3:.3f} ms")
     print("targets: >= 200,000 robot-steps/s at E=256; >= 5,000 env-steps/s at E=1")
 
 

@@ -82,7 +82,7 @@ def cmd_scenario_show(args) -> int:
     sc = load_scenario(args.file, _workspace(args).scenarios)
     out = Path(args.out or f"{sc.name}.png")
     try:
-        render_scenario(sc, out, seed=args.seed)
+        render_scenario(sc, out, seed=args.seed, samples=args.samples)
     except ModuleNotFoundError as e:
         raise ValueError(f"hamron scenario show needs {e.name}: pip install 'hamron[plot]'") from None
     print(f"wrote {out}")
@@ -132,11 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("file", help="scenario file or name")
     add_workspace_argument(v)
     v.set_defaults(func=cmd_scenario_validate)
-    sh = scs.add_parser("show", help="draw a top-down PNG of one reset")
+    sh = scs.add_parser("show", help="draw a top-down PNG of one reset (or --samples N)")
     sh.add_argument("file", help="scenario file or name")
     add_workspace_argument(sh)
     sh.add_argument("--out", default=None, help="PNG path (default: NAME.png)")
     sh.add_argument("--seed", type=int, default=0)
+    sh.add_argument("--samples", type=int, default=1, help="draw this many resets side by side (seeds SEED, SEED + 1, ...)")
     sh.set_defaults(func=cmd_scenario_show)
 
     ck = sub.add_parser("checkpoint", help="convert a checkpoint of an older hamron")

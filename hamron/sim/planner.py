@@ -5,8 +5,9 @@ planner on the static map. Per environment reset (the map: walls, circles and po
 humans or robots) and per robot start and goal:
 
 1. ``blocked_grid``: cells of side ``resolution``, BLOCKED where the centre lies within
-   ``radius + clearance`` of a wall or an obstacle and NEAR within a further ``comfort``, from
-   shapely (the static parts buffered and merged, then ``intersects_xy`` over the centres).
+   ``radius + clearance`` of a wall or an obstacle (shapely: the static parts buffered and
+   merged, then ``intersects_xy`` over the centres), NEAR within a further ``comfort`` of a
+   BLOCKED cell (scipy's Euclidean distance transform of the grid).
 2. ``plan_path``: A* on that grid (8-connected, `pyastar2d`'s C++ search: about 0.02-0.3 ms on
    a 120 x 120 grid, where scipy's Dijkstra or scikit-fmm's fast marching fill the whole grid in
    1-2 ms and networkx's pure-Python A* takes about 25 ms; ``docs/design.md``, "Global
@@ -36,6 +37,7 @@ import numpy as np
 import pyastar2d
 import shapely
 from numba import njit
+from scipy import ndimage
 
 from hamron.sim.shapes import StaticMap
 
@@ -91,14 +93,16 @@ def _grown(static_map: StaticMap, by: float) -> shapely.Geometry:
 def blocked_grid(static_map: StaticMap, half: float, resolution: float, inflation: float, comfort: float = 0.0) -> np.ndarray:
     """``[n, n]`` uint8, row i and column j the cell centred at ``(-half + (j + 1/2) res,
     -half + (i + 1/2) res)``: ``BLOCKED`` where the centre is within ``inflation`` of a wall (the
-    borders included) or an obstacle, ``NEAR`` within ``inflation + comfort``, else ``FREE``."""
+    borders included) or an obstacle (exact, from shapely), ``NEAR`` where it is within
+    ``comfort`` of a BLOCKED cell's centre (on the grid: a cost band needs no more), else
+    ``FREE``."""
     n = grid_size(2 * half, resolution)
     c = -half + (np.arange(n) + 0.5) * resolution
     x, y = np.meshgrid(c, c)
-    grid = np.zeros((n, n), np.uint8)
-    if comfort > 0:
-        grid[shapely.intersects_xy(_grown(static_map, inflation + comfort), x, y)] = NEAR
-    grid[shapely.intersects_xy(_grown(static_map, inflation), x, y)] = BLOCKED
+    blocked = shapely.intersects_xy(_grown(static_map, inflation), x, y)
+    grid = np.where(blocked, BLOCKED, FREE).astype(np.uint8)
+    if comfort > 0 and blocked.any():
+        grid[~blocked & (ndimage.distance_transform_edt(~blocked) * resolution <= comfort)] = NEAR
     return grid
 
 

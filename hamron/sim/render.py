@@ -14,24 +14,45 @@ from hamron.sim.simulator import Simulator
 ROBOT, HUMAN, OBSTACLE, WALL = (palette.rgb01(c) for c in (palette.ROBOT, palette.HUMAN, palette.OBSTACLE, palette.WALL))
 
 
-def render_scenario(scenario: Scenario, path: Path, seed: int = 0, lidar: bool = True) -> Path:
-    """Draw one reset of ``scenario`` (drawn with ``seed``) to ``path``."""
+def render_scenario(scenario: Scenario, path: Path, seed: int = 0, lidar: bool = True, samples: int = 1) -> Path:
+    """Draw ``samples`` resets of ``scenario`` (drawn with seeds ``seed``, ``seed + 1``, ...) to
+    ``path``, side by side: what varies from reset to reset (random entities, a procedural
+    layout's walls) shows at a glance."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    if samples < 1:
+        raise ValueError("samples: at least 1")
+    cols = min(samples, 4)
+    rows = -(-samples // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 6 * rows), dpi=120 if samples == 1 else 80, squeeze=False)
+    sim = Simulator(scenario, 1)
+    for k, ax in enumerate(axes.flat):
+        if k < samples:
+            _draw_reset(ax, sim, scenario.name, seed + k, lidar)
+        else:
+            ax.set_axis_off()
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _draw_reset(ax, sim: Simulator, name: str, seed: int, lidar: bool) -> None:
     from matplotlib.patches import Circle, Polygon
 
-    sim = Simulator(scenario, 1)
     st, obs = sim.reset(np.random.default_rng(seed))
     half = sim.half
-    fig, ax = plt.subplots(figsize=(6, 6), dpi=120)
     ax.set_xlim(-half - 0.3, half + 0.3)
     ax.set_ylim(-half - 0.3, half + 0.3)
     ax.set_aspect("equal")
-    ax.set_title(f"{scenario.name}  (seed {seed})")
+    ax.set_title(f"{name}  (seed {seed})")
     for w in st.walls[0, : sim.n_walls]:
-        ax.plot([w[0], w[2]], [w[1], w[3]], color=WALL, lw=2)
+        if w[0] != w[2] or w[1] != w[3]:  # a procedural layout's spare rows are zero-length
+            ax.plot([w[0], w[2]], [w[1], w[3]], color=WALL, lw=2)
     for o in st.obstacles[0]:
         ax.add_patch(Circle(o[:2], o[2], color=OBSTACLE))
     for v in sim.polygons(st, 0):  # fixed polygons and boxes, then the random boxes as drawn
@@ -48,10 +69,9 @@ def render_scenario(scenario: Scenario, path: Path, seed: int = 0, lidar: bool =
         p, g = st.robot_pos[0, r], st.robot_goal[0, r]
         ax.add_patch(Circle(p, st.robot_radius[0, r], color=ROBOT))
         ax.plot(*g, marker="*", color=ROBOT, ms=12)
-        ax.plot([p[0], g[0]], [p[1], g[1]], ls=":", color=ROBOT, lw=0.8)
+        if st.plans is None:
+            ax.plot([p[0], g[0]], [p[1], g[1]], ls=":", color=ROBOT, lw=0.8)
+        else:  # the planned path (SimConfig.planner)
+            path = st.plans.path[0, r, : st.plans.count[0, r]]
+            ax.plot(path[:, 0], path[:, 1], ls="--", color=ROBOT, lw=1.0)
         ax.text(p[0], p[1], str(r), ha="center", va="center", fontsize=7, color="white")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path

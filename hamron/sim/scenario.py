@@ -144,6 +144,41 @@ class Obstacles(_Strict):
     random_boxes: RandomBoxes = Field(default_factory=RandomBoxes, description="Boxes drawn at random at each reset (random yaw).")
 
 
+LayoutKind = Literal["corridor", "doorway", "rooms", "segments"]
+
+
+class RandomLayout(_Strict):
+    """Walls drawn fresh at every reset (``hamron.sim.layouts``): each environment's episode gets
+    one layout of a kind drawn by these weights."""
+
+    kinds: dict[LayoutKind, Annotated[float, Field(ge=0, le=1e6)]] = Field(
+        min_length=1,
+        description="Weight of each kind: 'corridor' (two parallel walls), 'doorway' (a wall across the arena with 1-2 doors), 'rooms' (two crossing walls, a door in each arm) and 'segments' (random wall pieces).",
+    )
+    door_width: tuple[Size, Size] = Field((1.0, 1.6), description="Smallest and largest door (m).")
+    corridor_width: tuple[Size, Size] = Field((2.0, 3.5), description="Narrowest and widest corridor (m).")
+    segment_count: tuple[Annotated[int, Field(ge=1, le=64)], Annotated[int, Field(ge=1, le=64)]] = Field(
+        (3, 6), description="Fewest and most random segments."
+    )
+    segment_length: tuple[Size, Size] = Field((1.5, 4.0), description="Shortest and longest random segment (m).")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> RandomLayout:
+        if sum(self.kinds.values()) <= 0:
+            raise ValueError("kinds: at least one weight must be > 0")
+        for name in ("door_width", "corridor_width", "segment_count", "segment_length"):
+            lo, hi = getattr(self, name)
+            if hi < lo:
+                raise ValueError(f"{name}: the largest ({hi}) is below the smallest ({lo})")
+        return self
+
+    def weighted_kinds(self) -> tuple[list[str], np.ndarray]:
+        """The kinds with a positive weight, and their probabilities."""
+        kinds = [k for k, w in self.kinds.items() if w > 0]
+        w = np.array([self.kinds[k] for k in kinds], np.float64)
+        return kinds, w / w.sum()
+
+
 class Agent(_Strict):
     start: Vec2 = Field(description="Start position (m).")
     goal: Vec2 = Field(description="Goal position (m).")
@@ -174,6 +209,7 @@ class Scenario(_Strict):
     description: str = Field("", max_length=4096)
     arena_size: float = Field(12.0, gt=0, le=MAX_ARENA, description="Side of the square arena (m), walls on its border.")
     walls: list[Wall] = Field(default_factory=list, max_length=MAX_PER_GROUP, description="Extra straight walls.")
+    layout: RandomLayout | None = Field(None, description="Walls drawn fresh at every reset (procedural layouts), besides the fixed ones.")
     obstacles: Obstacles = Field(default_factory=Obstacles)
     humans: Humans = Field(default_factory=Humans)
     robots: Robots = Field(default_factory=Robots)
@@ -223,6 +259,10 @@ class Scenario(_Strict):
                 raise ValueError(f"{group}: {n} fixed and random together, more than {MAX_PER_GROUP}")
         half = self.arena_size / 2
         rr, hr = self.sim.robot.radius, self.sim.human.radius
+        if self.layout is not None and (self.humans.fixed or self.robots.fixed):
+            raise ValueError(
+                "layout: procedural walls cannot be combined with fixed humans or robots (a drawn wall could cover their start or goal)"
+            )
 
         def inside(p: Vec2, margin: float, where: str) -> None:
             if abs(p[0]) > half - margin or abs(p[1]) > half - margin:

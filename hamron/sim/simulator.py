@@ -31,6 +31,7 @@ from hamron.sim.detection import (
     robot_node_index,
 )
 from hamron.sim.dynamics import AdvanceParams, AdvanceState, Motion, Outcomes, advance, intrinsic_state, robot_velocity
+from hamron.sim.layouts import UNUSED, draw_layout, rows_needed
 from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
 from hamron.sim.observation import STATE_DIM, Observation, S, lidar_angles, node_dim
 from hamron.sim.planner import MAX_PATH_POINTS, Plans, blocked_grid, follow_paths, grid_size, plan_path
@@ -112,6 +113,11 @@ class Simulator:
         # rows every reset fills); polygon g is rows polygon_offsets[g]:polygon_offsets[g + 1].
         extra = [[*w.start, *w.end] for w in scenario.walls]
         fixed_edges = [ring_edges(v) for v in scenario.polygon_vertices()]
+        # A procedural layout's rows follow the fixed walls; each reset fills them (UNUSED: spare).
+        lay = scenario.layout
+        n_layout = 0 if lay is None else max(rows_needed(k, lay.segment_count[1]) for k in lay.weighted_kinds()[0])
+        self.layout_rows = slice(4 + len(extra), 4 + len(extra) + n_layout)
+        extra += [[UNUSED] * 4] * n_layout
         self.n_walls = 4 + len(extra)
         self.n_fixed_polygons = len(fixed_edges)
         self.n_boxes = scenario.obstacles.random_boxes.count
@@ -244,6 +250,9 @@ class Simulator:
             if not ok.all():
                 reasons.append(why)
 
+        if sc.layout is not None:  # the walls first: everything else is drawn clear of them
+            self._draw_walls(st, envs, rng)
+
         # Obstacles: fixed ones, then random boxes and random circles, clear of walls, fixed
         # agents and each other (the boxes first: the bigger bodies find room more easily).
         for k, o in enumerate(sc.obstacles.fixed):
@@ -301,6 +310,18 @@ class Simulator:
         st.robot_yaw[envs] = np.arctan2(d[..., 1], d[..., 0])
         st.goal_dist[envs] = np.linalg.norm(d, axis=-1)
         return failed, reasons[0] if reasons else ""
+
+    def _draw_walls(self, st: State, envs: np.ndarray, rng: np.random.Generator) -> None:
+        """A fresh procedural layout (``hamron.sim.layouts``) for each of ``envs``."""
+        lay, rows = self.scenario.layout, self.layout_rows
+        kinds, p = lay.weighted_kinds()
+        for e in envs:
+            walls = draw_layout(
+                rng, kinds[int(rng.choice(len(kinds), p=p))], self.half, lay.door_width, lay.corridor_width,
+                lay.segment_count, lay.segment_length,
+            )  # fmt: skip
+            st.walls[e, rows] = UNUSED
+            st.walls[e, rows.start : rows.start + len(walls)] = walls
 
     def _spawn(self, st: State, rows_e: np.ndarray, rows_k: np.ndarray, rng) -> np.ndarray:
         """Draw starts and goals for robots ``rows_k`` in envs ``rows_e``; the placed robots are
@@ -362,9 +383,9 @@ class Simulator:
     def static_map(self, state: State, env: int = 0) -> StaticMap:
         """Environment ``env``'s static world as shapely geometry: walls, circles as drawn and
         every polygon (``Scenario.static_map`` is the scenario's fixed part alone)."""
-        return StaticMap.from_arrays(
-            self.half, state.walls[env, : self.n_walls], state.obstacles[env], self.polygons(state, env)
-        )
+        walls = state.walls[env, : self.n_walls]
+        walls = walls[(walls[:, :2] != walls[:, 2:]).any(1)]  # a layout's spare rows are zero-length
+        return StaticMap.from_arrays(self.half, walls, state.obstacles[env], self.polygons(state, env))
 
     @staticmethod
     def _humans(st: State) -> tuple:

@@ -43,7 +43,8 @@ def test_the_grid_blocks_what_lies_within_the_inflation_of_a_circle_and_the_bord
     d = np.minimum(to_circle, to_border)
     assert blocked[d < 0.35 - 0.01].all()  # the buffered circle is a 32-gon: 0.5% short of the radius
     assert not blocked[d > 0.35 + 1e-9].any()
-    assert near[(d > 0.35 + 1e-9) & (d < 0.65 - 0.01)].all() and not near[d > 0.65 + 1e-9].any()
+    # the comfort band, measured on the grid between cell centres: within a cell of the exact one
+    assert near[(d > 0.35 + 1e-9) & (d < 0.65 - RES)].all() and not near[d > 0.65 + RES].any()
     assert blocked[int((-0.5 + HALF) / RES), int((1.0 + HALF) / RES)]  # row y, column x
 
 
