@@ -290,7 +290,8 @@ OVERLAY_LABELS = {
     "lidar": "LiDAR rays", "lidar_hits": "LiDAR as hit points", "fov1": "FoV1 wedge (LiDAR)",
     "fov2": "FoV2 range (detector)", "predictions": "Predicted trajectories",
     "attention": "Gumbel-attention edges", "hide_dropped": "Hide dropped edges", "trails": "Trails",
-    "goals": "Goals", "labels": "Robot labels", "all_robots": "Overlays for all robots",
+    "goals": "Goals", "paths": "Planned paths and waypoints", "labels": "Robot labels",
+    "all_robots": "Overlays for all robots",
 }  # fmt: skip
 TOOL_BUTTONS = {
     "obstacle": ("Add obstacle", viser.Icon.CIRCLE_PLUS),
@@ -352,6 +353,12 @@ class SandboxGui:
             self.policy = gui.add_dropdown("Policy", options=names, initial_value=first)
             self.apply_to = gui.add_dropdown("Apply to", options=["all robots", "selected robot"], initial_value="all robots")
             gui.add_button("Apply policy", icon=viser.Icon.ROBOT).on_click(self._apply_policy)
+            self.waypoints = gui.add_checkbox(
+                "Global waypoints", initial_value=sb.waypoints,
+                hint="Plan a path on the static map for every robot, which steers at a waypoint along it (restarts the episode)",
+            )  # fmt: skip
+            self.waypoints.on_update(self._waypoints_changed)
+            self.waypoints_md = gui.add_markdown("")
             self.checkpoint_md = gui.add_markdown(unreadable_text(cat.unreadable_checkpoints()))
             labels = list(RELOAD_LABELS.values())
             self.reload = gui.add_dropdown("Reload run:NAME policies", options=labels, initial_value=RELOAD_LABELS[sb.reload_mode])
@@ -432,6 +439,15 @@ class SandboxGui:
         if rec is not None:
             self.record_md.content = f"Saved `{rec.path.name}` ({rec.frames} frames): open it from the landing page's Recordings."
             self.notify("info", f"saved {rec.path.name} ({rec.frames} frames)", client)
+
+    def _waypoints_changed(self, e) -> None:
+        if e.client is None:
+            return
+        try:
+            self.sb.set_waypoints(bool(self.waypoints.value))
+        except EditError as err:
+            self.notify("error", f"global waypoints refused: {err}", e.client)
+            self.waypoints.value = self.sb.waypoints
 
     def _reload_changed(self, e) -> None:
         if e.client is not None:
@@ -549,6 +565,11 @@ class SandboxGui:
             self.policy.value = s.policies[0]
         if self.reload.value != RELOAD_LABELS[sb.reload_mode]:
             self.reload.value = RELOAD_LABELS[sb.reload_mode]
+        if self.waypoints.value != sb.waypoints:
+            self.waypoints.value = sb.waypoints
+        text = waypoints_text(sb.waypoints, s.path is not None, sb.planner_policy())
+        if self.waypoints_md.content != text:
+            self.waypoints_md.content = text
         runs = run_policies_text(sb.run_policies())
         if self.runs_md.content != runs:
             self.runs_md.content = runs
@@ -613,6 +634,15 @@ def run_policies_text(runs: list[RunPolicyState]) -> str:
     return "" if not rows else "Run policies (latest checkpoint of a training run):\n" + "\n".join(rows)
 
 
+def waypoints_text(requested: bool, on: bool, policy: str | None) -> str:
+    """The note under the Global waypoints toggle: why they are on ('' when off)."""
+    if policy is not None:
+        return f"Global waypoints **on**, whatever the toggle says: **{policy}** was trained with them."
+    if on and not requested:
+        return "Global waypoints **on**: the scenario file turns them on."
+    return "Global waypoints **on**: each robot steers at a waypoint along its planned path." if on else ""
+
+
 def unreadable_text(problems: dict[str, str]) -> str:
     """The note under the policy dropdown on checkpoints left out of it ('' when none)."""
     if not problems:
@@ -621,4 +651,4 @@ def unreadable_text(problems: dict[str, str]) -> str:
     return f"Checkpoints that cannot be loaded (not in the list):\n{rows}"
 
 
-__all__ = ["EditorTools", "RELOAD_LABELS", "SandboxGui", "TOOLS", "run_policies_text", "unreadable_text"]
+__all__ = ["EditorTools", "RELOAD_LABELS", "SandboxGui", "TOOLS", "run_policies_text", "unreadable_text", "waypoints_text"]

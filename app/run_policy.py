@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hamron.policy.base import Policy
-from hamron.policy.checkpoint import CheckpointError, build_net, check_compatible, read_checkpoint
+from hamron.policy.checkpoint import CheckpointError, build_net, check_compatible, read_checkpoint, trained_planner
 from hamron.policy.learned import LearnedPolicy
 from hamron.policy.networks import DEFAULT_ARCH
 from hamron.sim.config import SimConfig
@@ -62,7 +62,8 @@ class RunWatch:
 
 def load_run_policy(path: Path, sim: SimConfig, name: str) -> tuple[LearnedPolicy, RunVersion]:
     """A ready-to-act policy from a run's ``policy.pt`` and the version it came from, from one
-    read of the file. CheckpointError (one line) when it cannot be used here."""
+    read of the file, with the global planner it was trained with (``Policy.planner``: a run
+    trained with waypoints runs with them). CheckpointError (one line) when it cannot be used here."""
     try:
         st = path.stat()  # before the read: a rename in between shows as a newer version at the next check
     except OSError as e:
@@ -71,6 +72,7 @@ def load_run_policy(path: Path, sim: SimConfig, name: str) -> tuple[LearnedPolic
     net = build_net(data, path)
     check_compatible(net.cfg, sim, path)
     policy = LearnedPolicy(sim, net, deterministic=True, name=f"{data.get('arch', DEFAULT_ARCH)}:{name}")
+    policy.planner = trained_planner(data)
     progress = data.get("progress")
     step = progress.get("global_step") if isinstance(progress, dict) else None
     return policy, RunVersion(stamp_of(st), step if isinstance(step, int) else None, st.st_mtime)

@@ -27,6 +27,14 @@ at once, and swapped in at the start of the next episode (reload mode "episode",
 right away (mode "now"), after which the robots act again on the state shown. A version that
 fails to load keeps the old weights and is reported once. The training step the weights come
 from (the export's ``progress.global_step``) is shown in :meth:`Sandbox.world_state`.
+
+Global waypoints (``hamron.sim.planner``): a policy trained with them runs with the planner on
+whatever the scenario file says (``scenario_for``; the first such policy in use gives the planner
+settings), and the "Global waypoints" toggle (:meth:`Sandbox.set_waypoints`) turns it on for
+any policy. The planner is a setting of the simulator, so turning it on or off (the toggle, a
+policy that brings it) restarts the episode with the same seed; every reset (an edit, a load,
+the next episode) plans again on the new static map. ``self.scenario`` stays the scenario as
+the user made it: saving, editing and training the live scene never bake the planner in.
 """
 
 from __future__ import annotations
@@ -39,10 +47,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hamron.policy.base import Policy
+from hamron.policy.base import Policy, scenario_for
 from hamron.policy.checkpoint import CheckpointError
 from hamron.policy.learned import LearnedPolicy
 from hamron.policy.registry import load_policy
+from hamron.sim.config import PlannerConfig, SimConfig
 from hamron.sim.metrics import COLLISIONS, EpisodeLog, intrusion_percent, outcome_counts
 from hamron.sim.observation import Observation, node_trajectory
 from hamron.sim.scenario import Scenario
@@ -64,6 +73,17 @@ STATUS_TEXT = {RUNNING: "running", SUCCESS: "arrived", TIMEOUT: "timeout"} | {
 def sandbox_scenario(sc: Scenario) -> Scenario:
     """The scenario as the sandbox simulates it: evaluation's 'remove' end mode."""
     return sc.model_copy(update={"sim": sc.sim.model_copy(update={"end_mode": "remove"})})
+
+
+def with_planner_on(sc: Scenario) -> Scenario:
+    """``sc`` with global waypoints on (its own planner settings otherwise)."""
+    return sc if sc.sim.planner.enabled else sc.with_planner(sc.sim.planner.model_copy(update={"enabled": True}))
+
+
+def policy_settings(cfg: SimConfig) -> SimConfig:
+    """The simulator settings a policy depends on: all but the planner's (a policy steers at
+    whatever goal its observation holds; the planner only decides which)."""
+    return cfg.model_copy(update={"planner": PlannerConfig()})
 
 
 def sandbox_simulator(sc: Scenario) -> Simulator:
@@ -93,7 +113,7 @@ class WorldSnapshot:
     human_goal: np.ndarray  # [H, 2]
     human_radius: np.ndarray  # [H]
     obstacles: np.ndarray  # [O, 3]
-    walls: np.ndarray  # [S, 4] segments the kernels see: the n_walls walls (the 4 borders first), then polygon edges
+    walls: np.ndarray  # [S, 4] segments the kernels see: the n_walls walls (the 4 borders first; zero-length rows are padding), then polygon edges
     n_walls: int  # rows of ``walls`` that are walls
     polygons: list[np.ndarray]  # [G] polygon obstacles' corners [k, 2] (m, counter-clockwise): fixed ones, then random boxes
     lidar: np.ndarray  # [R, rays] ranges (m)
@@ -114,6 +134,10 @@ class WorldSnapshot:
     human_trail: np.ndarray  # [L, H, 2]
     selected: int
     policies: list[str]
+    # Global waypoints (None when the planner is off): each robot's path and where it steers now.
+    path: np.ndarray | None = None  # [R, P, 2] corners (m, world frame), padded with the goal
+    path_count: np.ndarray | None = None  # [R] corners in use (>= 2)
+    waypoint: np.ndarray | None = None  # [R, 2] the point the robot's observation steers at (m)
 
 
 class Sandbox:
@@ -138,8 +162,9 @@ class Sandbox:
         self.reload_mode = "episode"  # RELOAD_MODES
         self.default_policy = FALLBACK_POLICY  # the policy of robots an edit adds
         self.generation = editor.generation_of(scenario)  # what "randomise" draws from
+        self.waypoints = False  # the "Global waypoints" toggle: the planner on for every policy
         # The world; _install replaces it when the scenario changes.
-        self.scenario = scenario
+        self.scenario = scenario  # as the user made it (the planner a policy needs is not baked in)
         self.sim = sandbox_simulator(scenario)
         self.layout = 1
         self.policy_specs = [FALLBACK_POLICY] * self.sim.R
@@ -163,6 +188,8 @@ class Sandbox:
             self._set_policy_locked(None, spec)
         except (KeyError, ValueError) as e:
             self.notify("warning", f"policy {spec!r} could not be used ({e}); running {FALLBACK_POLICY}")
+        if self._fit_planner_locked():  # the policy was trained with waypoints: draw with them
+            self.seed, self.rng, self.state, self.obs = self._draw(self.seed)
         self._start_episode_locked()
 
     # ----------------------------------------------------------------- listing
@@ -175,8 +202,9 @@ class Sandbox:
         default policy. Does not reset."""
         old_cfg = self.sim.cfg
         self.scenario = scenario
-        self.sim = sandbox_simulator(scenario)
-        fresh = old_cfg != self.sim.cfg  # policies hold the simulator settings: rebuild if they changed
+        self.sim = sandbox_simulator(self._planned(scenario))
+        # Policies hold the simulator settings: rebuild them if those they use changed.
+        fresh = policy_settings(old_cfg) != policy_settings(self.sim.cfg)
         R = self.sim.R
         self.policy_specs = [self.policy_specs[i] if i < len(self.policy_specs) else self.default_policy for i in range(R)]
         if fresh:  # run policies no robot runs are loaded again when chosen again, for these settings
@@ -190,9 +218,58 @@ class Sandbox:
             except (KeyError, ValueError) as e:
                 self.notify("warning", f"policy {spec} cannot run here ({e}); using {FALLBACK_POLICY}")
                 self.policy_specs = [FALLBACK_POLICY if s == spec else s for s in self.policy_specs]
+        self._fit_planner_locked()  # the policies now in use may bring (or drop) the planner
         self.selected = min(self.selected, R - 1)
         self.node_kind, self.node_index = self.sim.node_table  # [R, N] each
         self.layout += 1
+
+    # ----------------------------------------------------------- global waypoints
+    def planner_policy(self) -> str | None:
+        """The first policy in use trained with global waypoints (it turns them on), or None."""
+        with self.lock:
+            for spec in dict.fromkeys(self.policy_specs):
+                p = self.policies.get(spec)
+                if p is not None and p.planner is not None:
+                    return spec
+            return None
+
+    def _planned(self, scenario: Scenario) -> Scenario:
+        """``scenario`` with the planner the robots need: that of a policy trained with waypoints
+        (``scenario_for``), else on where the toggle says so, else as the scenario says."""
+        forced = self.planner_policy()
+        if forced is not None:
+            return scenario_for(self.policies[forced], scenario)
+        return with_planner_on(scenario) if self.waypoints else scenario
+
+    def _fit_planner_locked(self) -> bool:
+        """Give the simulator the planner settings now needed (a new simulator, same scenario);
+        True when they changed: the state must then be drawn again (its plans differ)."""
+        planned = self._planned(self.scenario)
+        if planned.sim.planner == self.sim.cfg.planner:
+            return False
+        self.sim = sandbox_simulator(planned)
+        return True
+
+    def set_waypoints(self, on: bool) -> None:
+        """The "Global waypoints" toggle: with ``on`` the planner runs for every policy (a policy
+        trained with it keeps it on either way). A change of the planner restarts the episode,
+        paused, with the same seed. EditError (nothing changed) when the scenario cannot be drawn."""
+        with self.lock:
+            old = self.waypoints, self.sim
+            self.waypoints = bool(on)
+            try:
+                if self._fit_planner_locked():
+                    self._reset_locked(self.seed)
+                    self.playing = False
+            except editor.EditError:  # no draw of the scenario: nothing changes
+                self.waypoints, self.sim = old
+                raise
+            self._publish()
+
+    def waypoints_on(self) -> bool:
+        """Whether the simulator plans global waypoints now (the toggle, a policy or the scenario)."""
+        with self.lock:
+            return self.sim.planner is not None
 
     def _policy(self, spec: str, fresh: bool = False) -> Policy:
         if not fresh and spec in self.policies:  # no catalog look-up per tick
@@ -219,7 +296,10 @@ class Sandbox:
         checkpoint does not fit this scenario."""
         with self.lock:
             name = self._set_policy_locked(robot, spec)
-            self._act_locked()
+            if self._fit_planner_locked():  # the planner came or went with the policy: restart
+                self._reset_locked(self.seed)
+            else:
+                self._act_locked()
             self._publish()
             return name
 
@@ -648,6 +728,9 @@ class Sandbox:
                 attention=self.attention.copy(), keep=self.keep.copy(),
                 robot_trail=np.stack(self.robot_trail), human_trail=np.stack(self.human_trail),
                 selected=self.selected, policies=list(self.policy_specs),
+                path=None if st.plans is None else st.plans.path[0],
+                path_count=None if st.plans is None else st.plans.count[0],
+                waypoint=None if st.plans is None else st.plans.waypoint[0],
             )  # fmt: skip
 
     # ----------------------------------------------------------------- reporting
@@ -697,11 +780,12 @@ class Sandbox:
                 layout=self.layout, robots=robots, humans=humans, reload=self.reload_mode, run_policies=self.run_policies(),
                 obstacles=[ObstacleState(index=k, position=r(o[:2]), radius=round(float(o[2]), 4)) for k, o in enumerate(st.obstacles[0])],
                 walls=[WallState(index=k, start=r(w[:2]), end=r(w[2:]), border=k < 4) for k, w in enumerate(st.walls[0, : self.sim.n_walls])],
-                metrics=self.metrics(),
+                metrics=self.metrics(), waypoints=self.sim.planner is not None, waypoints_requested=self.waypoints,
+                waypoints_policy=self.planner_policy(),
             )  # fmt: skip
 
 
 __all__ = [
     "RELOAD_MODES", "STATUS_TEXT", "RunVersion", "RunWatch", "Sandbox", "WorldSnapshot", "file_stamp", "load_run_policy",
-    "sandbox_scenario", "sandbox_simulator",
+    "policy_settings", "sandbox_scenario", "sandbox_simulator", "with_planner_on",
 ]  # fmt: skip

@@ -6,7 +6,11 @@ to the existing handles (``handle.batched_positions = ...``, ``handle.points = .
 ``server.atomic()`` block, so a client receives each frame whole. Bodies are instanced meshes
 (``add_batched_meshes_simple``): one node for all humans, one for all robots, one for all
 obstacles, one for all attention edges; the polygon obstacles are one prism mesh and one outline
-node, sent again only when a polygon changes (an edit, or a reset that draws new random boxes). Slots with nothing to draw (an unseen node, a finished
+node, sent again only when a polygon changes (an edit, or a reset that draws new random boxes);
+the walls likewise (one instance per wall of non-zero length: zero-length rows are padding).
+Global waypoints, when the simulator plans them: every robot's path in one line node, sent
+only when a path changes (a reset, a respawn, a replan), and its waypoint as one instance of a
+small batched mesh, the one array a tick moves. Slots with nothing to draw (an unseen node, a finished
 robot) are collapsed below the ground (zero-length segments, zero-scale instances).
 
 What a browser receives per tick is kept small (docs/performance.md, "The scene in the browser"):
@@ -73,6 +77,10 @@ Z_LIDAR = 0.2
 Z_EDGE = 0.55
 Z_TRAIL = 0.03
 Z_PRED = 0.06
+Z_PATH = 0.045
+PATH_WIDTH = 3.0  # px
+WAYPOINT_RADIUS, WAYPOINT_HEIGHT = 0.09, 0.15  # m
+MIN_WALL = 1e-9  # m: a wall row shorter than this is padding, not drawn
 EDGE_MIN_WIDTH, EDGE_MAX_WIDTH = 0.03, 0.14
 DROPPED_WIDTH, DROPPED_OPACITY = 0.015, 0.35
 FADED = 0.35
@@ -95,6 +103,7 @@ class Overlays:
     hide_dropped: bool = False  # hide the edges the interaction filter drops (else faint)
     trails: bool = True
     goals: bool = True
+    paths: bool = True  # planned paths and waypoints (when the simulator plans them)
     labels: bool = True
     all_robots: bool = False  # overlays for every robot, else for the selected one
 
@@ -114,7 +123,7 @@ class SceneView:
         self.last: WorldSnapshot | None = None
         # Frames come from the sandbox (under its lock), overlay changes from the GUI's threads.
         self.lock = threading.RLock()
-        self._lidar_mode = self._fov_mode = self._pred_mode = self._edge_mode = None
+        self._lidar_mode = self._fov_mode = self._pred_mode = self._edge_mode = self._path_mode = None
         self.scene.set_up_direction("+z")
         self.scene.world_axes.visible = False
         # Per-pixel costs under software WebGL: image-based lighting and the cascaded shadow
@@ -155,7 +164,7 @@ class SceneView:
     def _build(self, s: WorldSnapshot) -> None:
         """Make the nodes fit the world's counts; nodes whose counts did not change are kept."""
         sc = s.scenario
-        R, H, O, W = len(s.robot_pos), len(s.human_pos), len(s.obstacles), s.n_walls
+        R, H, O = len(s.robot_pos), len(s.human_pos), len(s.obstacles)
         A, L = sc.arena_size, TRAIL_LENGTH
         add = self.scene
         self._ensure("ground", A, lambda: add.add_box(
@@ -163,7 +172,6 @@ class SceneView:
             material=MATERIAL, cast_shadow=False, receive_shadow=False))  # fmt: skip
         self._ensure("grid", A, lambda: add.add_line_segments(
             "/world/grid", _grid(A), GRID, thickness=1.0, thickness_units="screen"))  # fmt: skip
-        self._ensure("walls", W, lambda: self._batched("/world/walls", self.box, W, WALL))
         self._ensure("obstacles", O, lambda: self._batched("/world/obstacles", self.cyl, O, OBSTACLE))
         self._ensure("humans", H, lambda: self._batched("/world/humans", self.cyl, H, HUMAN, opacity=1.0))
         # Goal discs: one opacity for the batch (the material's), cheaper to draw than per instance.
@@ -189,17 +197,30 @@ class SceneView:
             self.sig["camera"] = A
         self.layout = s.layout
 
-    def _static(self, s: WorldSnapshot) -> None:
-        """Walls (they change only with the layout; the polygons' edges are drawn by :meth:`_polygons`)."""
-        w = s.walls[: s.n_walls]
-        if len(w):
+    def _walls(self, s: WorldSnapshot) -> None:
+        """The walls, one box each (the polygons' edges are drawn by :meth:`_polygons`); a
+        zero-length row (padding of a layout with fewer walls) is not drawn. Rebuilt only when a
+        wall changed (an edit, a reset that draws another layout), so a tick sends nothing."""
+        w = np.asarray(s.walls[: s.n_walls], np.float64)
+
+        def make():
             a, b = w[:, :2], w[:, 2:]
             d = b - a
             length = np.linalg.norm(d, axis=1)
-            e = self.h["walls"]
-            self._set(e, "batched_positions", np.concatenate([(a + b) / 2, np.full((len(w), 1), 0.25)], 1).astype(np.float32))
-            self._set(e, "batched_wxyzs", yaw_wxyz(np.arctan2(d[:, 1], d[:, 0])))
-            self._set(e, "batched_scales", np.stack([length + 0.1, np.full(len(w), 0.1), np.full(len(w), 0.5)], 1).astype(np.float32))
+            on = length > MIN_WALL
+            if not on.any():
+                return self._batched("/world/walls", self.box, 0, WALL)
+            a, b, d, length = a[on], b[on], d[on], length[on]
+            n = len(a)
+            return self.scene.add_batched_meshes_simple(
+                "/world/walls", *self.box, batched_wxyzs=yaw_wxyz(np.arctan2(d[:, 1], d[:, 0])),
+                batched_positions=np.concatenate([(a + b) / 2, np.full((n, 1), 0.25)], 1).astype(np.float32),
+                batched_scales=np.stack([length + 0.1, np.full(n, 0.1), np.full(n, 0.5)], 1).astype(np.float32),
+                batched_colors=np.tile(np.asarray(WALL, np.uint8), (n, 1)), lod="off", cast_shadow=False,
+                receive_shadow=False, material=MATERIAL,
+            )  # fmt: skip
+
+        self._ensure("walls", w.tobytes(), make)
 
     # ------------------------------------------------------------------ update
     def update(self, s: WorldSnapshot) -> None:
@@ -207,7 +228,7 @@ class SceneView:
         with self.lock, self.server.atomic():
             if s.layout != self.layout:
                 self._build(s)
-                self._static(s)
+            self._walls(s)
             self._polygons(s)
             self._bodies(s)
             self._lidar(s)
@@ -215,6 +236,7 @@ class SceneView:
             self._predictions(s)
             self._attention(s)
             self._trails(s)
+            self._paths(s)
         self.last = s
 
     def set_overlays(self, **on: bool) -> None:
@@ -455,6 +477,52 @@ class SceneView:
         self._set(e, "batched_scales", scale.reshape(-1, 3).astype(np.float32))
         self._set(e, "batched_colors", col.reshape(-1, 3).astype(np.uint8))
         self._set(e, "batched_opacities", opac.reshape(-1).astype(np.float32))
+
+    def _paths(self, s: WorldSnapshot) -> None:
+        """Global waypoints: the path of every robot still in the world (its ``count`` corners, a
+        polyline in the robot's colour: the selected one's, the others') in one line node, whose
+        arrays change only when a path does (a reset, a respawn, a replan) or the selection; and
+        each robot's waypoint, one instance of a small batched mesh, moved every tick. No nodes
+        when the overlay is off or the simulator plans no paths."""
+        on = self.overlays.paths and s.path is not None
+        R = len(s.robot_pos)
+        if (on, R) != self._path_mode:
+            for k in ("paths", "waypoints"):
+                if k in self.h:
+                    self.h.pop(k).remove()
+            if on:
+                self.h["paths"] = self._segments("/overlay/paths", 1, OTHER_ROBOT, PATH_WIDTH)
+                self.h["waypoints"] = self._batched("/overlay/waypoints", self.cyl, R, OTHER_ROBOT)
+            self._path_mode = (on, R)
+        if not on:
+            return
+        cols = np.tile(np.asarray(OTHER_ROBOT, np.uint8), (R, 1))
+        cols[s.selected] = ROBOT
+        drawn = np.flatnonzero(s.robot_active)
+        segs, seg_cols = [], []
+        for r in drawn:
+            p = s.path[r, : int(s.path_count[r])]
+            seg = np.empty((len(p) - 1, 2, 3), np.float32)
+            seg[:, 0, :2], seg[:, 1, :2] = p[:-1], p[1:]
+            seg[:, :, 2] = Z_PATH
+            segs.append(seg)
+            seg_cols.append(np.broadcast_to(cols[r], seg.shape))
+        if segs:
+            points, colors = np.concatenate(segs), np.concatenate(seg_cols).astype(np.uint8)
+        else:  # one collapsed segment, the same every time
+            points = np.zeros((1, 2, 3), np.float32)
+            points[..., 2] = HIDDEN_Z
+            colors = _tile(OTHER_ROBOT, points)
+        e = self.h["paths"]
+        self._set(e, "points", points)
+        self._set(e, "colors", colors)
+        active = s.robot_active[:, None]
+        pos = np.where(active, np.concatenate([s.waypoint, np.zeros((R, 1))], 1), (0.0, 0.0, HIDDEN_Z)).astype(np.float32)
+        scale = np.where(active, (WAYPOINT_RADIUS, WAYPOINT_RADIUS, WAYPOINT_HEIGHT), 0.0).astype(np.float32)
+        w = self.h["waypoints"]
+        self._set(w, "batched_positions", pos)
+        self._set(w, "batched_scales", scale)
+        self._set(w, "batched_colors", cols)
 
     def _trails(self, s: WorldSnapshot) -> None:
         """The last TRAIL_LENGTH positions of every body, as a ring of TRAIL_LENGTH - 1 nodes: the

@@ -125,6 +125,11 @@ class WorldState(BaseModel):
         "episode", description="When a run:NAME policy takes a new checkpoint: at the start of the next episode, or at once."
     )
     run_policies: list[RunPolicyState] = Field(default_factory=list, description="The run:NAME policies in use.")
+    waypoints: bool = Field(False, description="Global waypoints: the simulator plans a path for each robot, which steers at its waypoint.")
+    waypoints_requested: bool = Field(False, description="The Global waypoints toggle (POST /api/sim/settings): the planner on for any policy.")
+    waypoints_policy: str | None = Field(
+        None, description="The policy in use trained with global waypoints, which turns them on whatever the toggle says (None: none is)."
+    )
 
 
 class Stepped(WorldState):

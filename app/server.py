@@ -99,6 +99,13 @@ class SettingsIn(_Body):
     reload: Literal["episode", "now"] | None = Field(
         None, description="When a run:NAME policy takes a new checkpoint: at the start of the next episode (the default), or at once."
     )
+    waypoints: bool | None = Field(
+        None,
+        description=(
+            "Global waypoints for every policy (a policy trained with them has them on either way);"
+            " a change of the planner restarts the episode, paused, with the same seed."
+        ),
+    )
 
 
 class RecordIn(_Body):
@@ -543,7 +550,7 @@ def create_app(
             raise unprocessable(["body", "seed"], str(e)) from None
         return sb.world_state()
 
-    @app.post("/api/sim/settings", summary="Playback speed, looping, selected robot, run policies' reload", responses=errors(400, 422))
+    @app.post("/api/sim/settings", summary="Playback speed, looping, selected robot, run policies' reload, global waypoints", responses=errors(400, 422))
     def settings(body: SettingsIn) -> WorldState:
         if body.selected is not None:
             try:
@@ -556,6 +563,11 @@ def create_app(
             sb.set_loop(body.loop)
         if body.reload is not None:
             sb.set_reload_mode(body.reload)
+        if body.waypoints is not None:
+            try:
+                sb.set_waypoints(body.waypoints)
+            except EditError as e:  # the scenario cannot be drawn with the planner's margins
+                raise unprocessable(["body", "waypoints"], str(e)) from None
         return sb.world_state()
 
     @app.post("/api/policy", summary="Set the policy of one robot or of all", responses=errors(400, 422))
