@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from hamron.compare import add_compare_parser
 from hamron.table1 import add_table1_parser
 from hamron.train.cli import add_export_parser, add_train_parser
 from hamron.train.sweep import add_sweep_parser
@@ -157,6 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_train_parser(sub)
     add_export_parser(sub)
     add_table1_parser(sub)
+    add_compare_parser(sub)
     add_sweep_parser(sub)
 
     return p
