@@ -1,7 +1,7 @@
 """``hamron-viz``: the browser sandbox.
 
     hamron-viz serve [--scenario NAME|FILE] [--policy NAME] [--workspace DIR] [--host 127.0.0.1] [--port 8000] [--viser-port 8080]
-    hamron-viz screenshot [--out docs/sandbox.png] [--scenario NAME] [--policy NAME] [--workspace DIR] [--steps N] [--tab Editor]
+    hamron-viz screenshot [--out docs/sandbox.png] [--scenario NAME] [--policy NAME] [--workspace DIR] [--steps N] [--tab Editor] [--waypoints]
     hamron-viz review PATH.rrd [--web-port N]
 
 The workspace (default: the current folder) holds the user's scenarios/, checkpoints/, runs/ and
@@ -43,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--seed", type=int, default=0)
     sh.add_argument("--all-robots", action="store_true", help="overlays for every robot, not only the selected one")
     sh.add_argument("--tab", default="Run", help="the GUI tab shown (Run, Overlays, Editor, Scenario, Train)")
+    sh.add_argument("--waypoints", action="store_true", help="turn Global waypoints on (the planner for every policy; its paths drawn)")
     sh.add_argument(
         "--train", type=parse_steps, default=None, metavar="STEPS",
         help="instead: start a run of STEPS from the Train tab, shoot the tab (--out), then the run's recording in Rerun (--review-out)",
@@ -76,7 +77,7 @@ def cmd_screenshot(args) -> int:
         outs = training_screenshots(args.out, args.review_out, args.scenario, args.train, args.workspace)
         print("wrote " + ", ".join(map(str, outs)))
         return 0
-    out = screenshot(args.out, args.scenario, args.policy, args.workspace, steps=args.steps, seed=args.seed, all_robots=args.all_robots, tab=args.tab)
+    out = screenshot(args.out, args.scenario, args.policy, args.workspace, steps=args.steps, seed=args.seed, all_robots=args.all_robots, tab=args.tab, waypoints=args.waypoints)
     print(f"wrote {out}")
     return 0
 

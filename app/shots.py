@@ -47,9 +47,10 @@ def screenshot(
     tab: str = "Run",
     settle_s: float = 4.0,
     all_robots: bool = False,
+    waypoints: bool = False,
 ) -> Path:
-    """Open the sandbox on ``scenario`` (robots on ``policy``), play ``steps`` steps, and save
-    what the browser shows to ``out``."""
+    """Open the sandbox on ``scenario`` (robots on ``policy``; with ``waypoints``, Global
+    waypoints on), play ``steps`` steps, and save what the browser shows to ``out``."""
     if not CHROMIUM.exists():
         raise FileNotFoundError(f"{CHROMIUM} is missing: apt-get install -y chromium")
     from fastapi.testclient import TestClient
@@ -62,6 +63,8 @@ def screenshot(
         ctx = launch_chromium(pw, profile, width, height)
         try:
             page = open_scene(ctx, api.get("/api/info").json()["viser_url"])
+            if waypoints:
+                api.post("/api/sim/settings", json={"waypoints": True}).raise_for_status()
             state = api.post("/api/sim/step", json={"steps": steps}).json()
             running = [r["index"] for r in state["robots"] if r["active"]]
             if running:  # show the view of a robot still in the world

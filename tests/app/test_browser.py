@@ -323,3 +323,82 @@ def test_browser_draws_the_office_polygons(office_server):
     assert (np.abs(shown - circle).sum(1) < 30).sum() >= len(rings) - 1, (shown, circle)
     # ... and it was the polygon mesh: hidden, the same pixels show something else.
     assert (np.abs(shown - hidden).sum(1) > 40).sum() >= len(rings) - 1, (shown, hidden)
+
+
+@pytest.fixture
+def doorway_server(workspace):
+    """The real app on doorway, robots on ORCA, Global waypoints on (the world paused at its start)."""
+    from hamron_app.server import create_app
+
+    app = create_app("doorway", policy="orca", viser_port=free_port(), workspace=workspace)
+    with serving(app) as base:
+        app.state.sandbox.set_waypoints(True)
+        yield app, base
+
+
+def test_browser_draws_the_planned_paths_on_doorway(doorway_server):
+    """With Global waypoints on, points along each robot's planned path show the path's colour
+    in the browser's picture, and another colour once the path node is hidden."""
+    assert CHROMIUM.exists(), "Debian chromium is missing: apt-get install -y chromium (CI's .ci/run installs it)"
+    from hamron_app.scene import Z_PATH
+    from PIL import Image
+    from playwright.sync_api import sync_playwright
+
+    from hamron.palette import OTHER_ROBOT, ROBOT
+
+    app, base = doorway_server
+    api = httpx.Client(base_url=base, timeout=10)
+    viser_server, scene, sb = app.state.viser, app.state.scene, app.state.sandbox
+    scene.set_overlays(lidar=False, fov1=False, predictions=False, attention=False, trails=False, goals=False, labels=False)
+    st, pl = sb.state, sb.state.plans
+    assert pl is not None and "paths" in scene.h
+    # Points a third of the way along each leg, clear of every body (nothing drawn over them).
+    bodies = np.concatenate([st.robot_pos[0], st.human_pos[0], st.obstacles[0, :, :2]])
+    radii = np.concatenate([st.robot_radius[0], st.human_radius[0], st.obstacles[0, :, 2]])
+    probes, colours = [], []
+    for r in range(sb.sim.R):
+        p = pl.path[0, r, : int(pl.count[0, r])]
+        for a, b in zip(p[:-1], p[1:], strict=True):
+            for f in (0.33, 0.66):
+                q = a + f * (b - a)
+                if (np.linalg.norm(bodies - q, axis=1) > radii + 0.4).all() and np.linalg.norm(q - st.robot_goal[0]).min() > 0.6:
+                    probes.append(q)
+                    colours.append(ROBOT if r == sb.selected else OTHER_ROBOT)
+    assert len(probes) >= 3, "too few clear points on the paths"
+    ARTIFACTS.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
+        ctx = launch_chromium(pw, profile, 1280, 800)
+        try:
+            page = open_scene(ctx, api.get("/api/info").json()["viser_url"])
+            client = wait_for(lambda: next(iter(viser_server.get_clients().values()), None), 30, "the viser client")
+            wait_for(lambda: client.camera.image_width > 0, 30, "the client's camera")
+            box = page.locator("canvas").nth(1).bounding_box()
+            assert box is not None and box["width"] > 100
+            pixels = []
+            for q in probes:
+                u, v = project(client.camera, (q[0], q[1], Z_PATH))
+                pixels.append((round(box["x"] + u * box["width"] / client.camera.image_width), round(box["y"] + v * box["height"] / client.camera.image_height)))
+
+            def tinted(name: str) -> np.ndarray:
+                """Whether the 5 x 5 pixels around each probe (the line is 3 px wide) hold one of
+                the path's hue: saturated (the ground and the grid are grey) and tinted the way its
+                colour is (the line comes out lighter than the palette's colour, not another hue)."""
+                time.sleep(3.0)  # SwiftShader draws a changed scene within a second or two
+                page.screenshot(path=str(ARTIFACTS / name))
+                img = np.asarray(Image.open(ARTIFACTS / name).convert("RGB")).astype(float)
+                out = []
+                for (x, y), c in zip(pixels, colours, strict=True):
+                    patch = img[y - 2 : y + 3, x - 2 : x + 3].reshape(-1, 3)
+                    tint = patch - patch.mean(1, keepdims=True)
+                    want = np.asarray(c, float) - np.mean(c)
+                    cos = tint @ want / (np.linalg.norm(tint, axis=1) * np.linalg.norm(want) + 1e-9)
+                    out.append(bool(((patch.max(1) - patch.min(1) > 40) & (cos > 0.8)).any()))
+                return np.array(out)
+
+            shown = tinted("doorway_paths_shown.png")
+            scene.h["paths"].visible = False
+            hidden = tinted("doorway_paths_hidden.png")
+        finally:
+            ctx.close()
+    assert shown.mean() >= 0.8, shown  # the path's colour is drawn where the path projects
+    assert (~hidden).mean() >= 0.8, hidden  # ... by the path node: hidden, it is gone

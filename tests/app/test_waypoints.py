@@ -214,3 +214,15 @@ def test_zero_length_wall_rows_are_not_drawn_and_new_walls_are_sent(make_client)
     # Only padding (no wall at all): one collapsed instance.
     scene.update(dataclasses.replace(snap, walls=pad, n_walls=3))
     assert (scene.h["walls"].batched_scales == 0).all()
+
+
+def test_a_run_trained_with_waypoints_brings_them(tmp_path):
+    """``run:NAME`` policies read the planner from the run's policy.pt as checkpoints do."""
+    from hamron_app.run_policy import load_run_policy
+
+    doorway = load_scenario("doorway")
+    save_network_checkpoint(tmp_path / "plain", "hamron", doorway)
+    save_network_checkpoint(tmp_path / "wp", "hamron", doorway.with_planner(doorway.sim.planner.model_copy(update={"enabled": True})))
+    assert load_run_policy(tmp_path / "plain" / "policy.pt", doorway.sim, "run:plain")[0].planner is None
+    policy, _ = load_run_policy(tmp_path / "wp" / "policy.pt", doorway.sim, "run:wp")
+    assert policy.planner is not None and policy.planner.enabled
