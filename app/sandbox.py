@@ -779,7 +779,10 @@ class Sandbox:
                 playing=self.playing, speed=self.speed, loop=self.loop, selected=self.selected,
                 layout=self.layout, robots=robots, humans=humans, reload=self.reload_mode, run_policies=self.run_policies(),
                 obstacles=[ObstacleState(index=k, position=r(o[:2]), radius=round(float(o[2]), 4)) for k, o in enumerate(st.obstacles[0])],
-                walls=[WallState(index=k, start=r(w[:2]), end=r(w[2:]), border=k < 4) for k, w in enumerate(st.walls[0, : self.sim.n_walls])],
+                walls=[
+                    WallState(index=k, start=r(w[:2]), end=r(w[2:]), border=k < 4)
+                    for k, w in enumerate(st.walls[0, : self.sim.n_walls]) if (w[:2] != w[2:]).any()  # zero-length rows: padding
+                ],
                 metrics=self.metrics(), waypoints=self.sim.planner is not None, waypoints_requested=self.waypoints,
                 waypoints_policy=self.planner_policy(),
             )  # fmt: skip

@@ -119,7 +119,7 @@ class WorldState(BaseModel):
     robots: list[RobotState]
     humans: list[HumanState]
     obstacles: list[ObstacleState]
-    walls: list[WallState]
+    walls: list[WallState] = Field(description="The walls (a procedural layout's unused, zero-length rows left out; index: the row).")
     metrics: LiveMetrics
     reload: Literal["episode", "now"] = Field(
         "episode", description="When a run:NAME policy takes a new checkpoint: at the start of the next episode, or at once."

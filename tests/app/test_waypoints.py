@@ -226,3 +226,26 @@ def test_a_run_trained_with_waypoints_brings_them(tmp_path):
     assert load_run_policy(tmp_path / "plain" / "policy.pt", doorway.sim, "run:plain")[0].planner is None
     policy, _ = load_run_policy(tmp_path / "wp" / "policy.pt", doorway.sim, "run:wp")
     assert policy.planner is not None and policy.planner.enabled
+
+
+def test_procedural_layouts_redraw_their_walls_and_paths_on_reset(make_client):
+    """procedural draws another wall layout at every reset (its unused rows zero-length, far
+    outside the arena) and turns the planner on in its file: each reset sends the new walls,
+    without the padding, and the new paths."""
+    c = make_client("procedural", policy="orca")
+    sb, scene = c.app.state.sandbox, c.app.state.scene
+    assert sb.state.plans is not None and sb.planner_policy() is None
+    assert "scenario file" in c.app.state.gui.waypoints_md.content
+    drawn_counts = set()
+    for seed in range(4):
+        c.post("/api/sim/reset", json={"seed": seed})
+        w = sb.state.walls[0, : sb.sim.n_walls]
+        real = w[np.linalg.norm(w[:, 2:] - w[:, :2], axis=1) > 0]
+        node = scene.h["walls"]
+        assert node.batched_positions.shape == (len(real), 3)
+        np.testing.assert_allclose(node.batched_positions[:, :2], (real[:, :2] + real[:, 2:]) / 2, atol=1e-5)
+        assert len(c.get("/api/state").json()["walls"]) == len(real)
+        pl = sb.state.plans
+        assert scene.h["paths"].points.shape[0] == int((pl.count[0] - 1).sum())
+        drawn_counts.add(len(real))
+    assert len(drawn_counts) > 1, "the layouts drawn all had the same number of walls"
