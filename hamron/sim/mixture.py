@@ -119,6 +119,11 @@ def check_compatible(scenarios: Sequence[Scenario]) -> None:
                 raise ValueError(
                     f"scenario_mix: component {sc.name!r} has sim.{path} = {_setting(sc, path)!r},"
                     f" {first.name!r} has {_setting(first, path)!r}; one policy needs them equal"
+                    + (
+                        " (training's waypoints setting turns the planner on in every component)"
+                        if path == "planner"
+                        else ""
+                    )
                 )
 
 

@@ -9,7 +9,7 @@ import re
 import sys
 import uuid
 from pathlib import Path
-from typing import get_args
+from typing import get_args, get_origin
 
 from hamron.sim.scenario import NAME_PATTERN
 from hamron.train.config import CHANGEABLE_ON_RESUME, ResumeConflict, TrainConfig, resume_config
@@ -24,6 +24,29 @@ def parse_steps(text: str) -> int:
     if not m:
         raise argparse.ArgumentTypeError(f"steps {text!r}: use a number with an optional k/M/G suffix")
     return int(float(m.group(1)) * _SUFFIX[m.group(2)])
+
+
+def parse_weights(text: str) -> dict[str, float]:
+    """'paper_default=0.4,corridor=0.2' -> {'paper_default': 0.4, 'corridor': 0.2} (a mapping
+    field's option, e.g. --scenario-mix; the values are checked by TrainConfig)."""
+    out: dict[str, float] = {}
+    for item in text.split(","):
+        name, eq, value = item.strip().partition("=")
+        name = name.strip()
+        if not eq or not name:
+            raise argparse.ArgumentTypeError(f"{text!r}: write NAME=WEIGHT pairs separated by commas, e.g. paper_default=0.4,corridor=0.6")
+        if name in out:
+            raise argparse.ArgumentTypeError(f"{text!r}: {name!r} is given twice")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: the weight of {name!r} must be a number, not {value.strip()!r}") from None
+    return out
+
+
+def is_mapping(annotation) -> bool:
+    """A ``dict[...]`` field (``X | None`` included)."""
+    return any(get_origin(a) is dict for a in (annotation, *get_args(annotation)))
 
 
 def check_run_dir(path: str) -> Path:
@@ -76,6 +99,8 @@ def add_train_parser(sub) -> None:
         help_text = f"{field.description} (default: {default})"
         if field.annotation is bool:
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=help_text)
+        elif is_mapping(field.annotation):
+            p.add_argument(flag, type=parse_weights, default=None, metavar="NAME=W,...", help=help_text)
         else:
             typ = next((t for t in (int, float, str) if t in (field.annotation, *get_args(field.annotation))), str)
             p.add_argument(flag, type=typ, default=None, help=help_text)
@@ -92,6 +117,8 @@ def option_text(field: str, value: object) -> str:
     flag = flag_of(field)
     if isinstance(value, bool):
         return flag if value else "--no-" + flag[2:]
+    if isinstance(value, dict):
+        return f"{flag} " + ",".join(f"{k}={v}" for k, v in value.items())
     return f"{flag} {value}"
 
 
@@ -134,6 +161,9 @@ def cmd_train(args) -> int:
         if ckpt.exists():
             print(f"hamron train: error: {run} already holds a run; pass --resume or choose another --run", file=sys.stderr)
             return 2
+        if "scenario" in given and "scenario_mix" in given:
+            print("hamron train: error: give --scenario or --scenario-mix, not both (a mixture replaces the scenario)", file=sys.stderr)
+            return 2
         cfg = TrainConfig.model_validate(given)
         run.mkdir(parents=True, exist_ok=True)
         rec_id = f"hamron-train-{uuid.uuid4().hex[:12]}"
@@ -141,8 +171,9 @@ def cmd_train(args) -> int:
         (run / "train_config.json").write_text(cfg.model_dump_json(indent=2) + "\n")
         recorder = TrainRecorder(run / "train.rrd", rec_id, resume=False, **rec_kwargs)
         trainer = Trainer(cfg, run, recorder=recorder)
+        what = trainer.scenario.name if trainer.mix_scenarios is None else mixture_text(trainer)
         print(
-            f"training {trainer.scenario.name} with {trainer.R} robots x {cfg.num_envs} envs"
+            f"training {what} with {trainer.R} robots x {cfg.num_envs} envs"
             f"{f' in {cfg.workers} processes' if cfg.workers > 1 else ''} for {cfg.total_steps:,} robot-steps;"
             f" network {trainer.net.num_parameters():,} parameters; run folder {run}"
         )
@@ -165,6 +196,13 @@ def cmd_train(args) -> int:
         f" SPS {last.get('charts/SPS', float('nan')):.0f}; checkpoint {ckpt}"
     )
     return 0
+
+
+def mixture_text(trainer) -> str:
+    """'a mixture of paper_default (26 envs), corridor (13 envs), ...' (this process's shares)."""
+    env = trainer.env
+    parts = ", ".join(f"{name} ({sl.stop - sl.start} envs)" for name, sl in zip(env.names, env.slices, strict=True))
+    return f"a mixture of {parts}" + (" per process" if trainer.world > 1 else "")
 
 
 def saved_text(saved_step: int | None, ckpt: Path, disk_error: bool = True) -> str:
@@ -197,9 +235,9 @@ def cmd_export(args) -> int:
     data = read_checkpoint(args.run / TRAINING_FILE)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    keep = ("arch", "net_config", "scenario", "train_config", "model", "progress")  # arch: absent before there was a choice
+    keep = ("arch", "net_config", "scenario", "scenario_mix", "train_config", "model", "progress")  # arch: absent before there was a choice
     save_checkpoint(out / POLICY_FILE, {k: data[k] for k in keep if k in data})
-    config = {k: data[k] for k in ("arch", "net_config", "scenario", "train_config", "progress") if k in data}
+    config = {k: data[k] for k in ("arch", "net_config", "scenario", "scenario_mix", "train_config", "progress") if k in data}
     atomic_write_text(out / "config.json", json.dumps(config, indent=2) + "\n")
     rrd = args.run / "train.rrd"
     if rrd.is_file():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -18,7 +18,11 @@ class TrainConfig(BaseModel):
         description="Policy network: 'hamron' (the paper's), or the baselines of its Table I, 'lidar_nav' (Fan et al.: stacked LiDAR scans, goal, velocity) and 'height' (Liu et al.: crowd attention, LiDAR, GRU); docs/training.md, Table I.",
     )
     scenario: str = Field("paper_default", description="Scenario name (shipped, or scenarios/NAME.json in the current folder) or JSON file.")
-    robots: int | None = Field(3, ge=1, description="Robots per environment (None: the scenario's).")
+    scenario_mix: dict[str, Annotated[float, Field(ge=0)]] | None = Field(
+        None,
+        description="Train across layouts: scenario names (as for scenario) with weights, e.g. paper_default=0.4,corridor=0.2,doorway=0.2,dense_crowd=0.2; each environment is drawn from one of them, in shares of num_envs / workers proportional to the weights (largest remainders, at least one per scenario of weight > 0). Replaces scenario (docs/training.md, Training across layouts).",
+    )
+    robots: int | None = Field(3, ge=1, description="Robots per environment (None: the scenario's; with scenario_mix, every scenario's).")
     waypoints: bool = Field(
         False,
         description="Turn the global planner on (sim.planner.enabled) in the training scenario: the robots steer at waypoints along a path on the static map, and the checkpoint takes it wherever it runs (docs/design.md, Global waypoints).",
@@ -81,6 +85,19 @@ class TrainConfig(BaseModel):
     def _envs_split_over_workers(self) -> TrainConfig:
         if self.num_envs % self.workers:
             raise ValueError(f"workers: {self.workers} processes cannot share num_envs = {self.num_envs} environments evenly")
+        return self
+
+    @model_validator(mode="after")
+    def _mixture_weights(self) -> TrainConfig:
+        if self.scenario_mix is not None:  # each weight is finite and >= 0 (its type)
+            if sum(self.scenario_mix.values()) <= 0:
+                raise ValueError("scenario_mix: give at least one scenario with a weight > 0")
+            k, local = sum(w > 0 for w in self.scenario_mix.values()), self.num_envs // self.workers
+            if local < k:
+                raise ValueError(
+                    f"scenario_mix: {k} scenarios with weight > 0 need at least {k} environments in each process,"
+                    f" not {local} (num_envs {self.num_envs} / workers {self.workers})"
+                )
         return self
 
 

@@ -39,6 +39,7 @@ from hamron.policy.learned import LearnedPolicy
 from hamron.policy.networks import DEFAULT_ARCH, architecture_of, build_network, network_config, parse_network_config
 from hamron.sim.env import VectorEnv
 from hamron.sim.metrics import EpisodeLog
+from hamron.sim.mixture import MixedVectorEnv, load_mixture, main_component
 from hamron.sim.observation import STATE_DIM, Observation, S
 from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.simulator import REWARD_TERMS
@@ -241,8 +242,14 @@ class Trainer:
         recorder=None,
         rank: int = 0,
         resume: bool = False,
+        mix_scenarios: dict[str, Scenario] | None = None,
     ):
-        """``rank``: this process's place among ``cfg.workers`` data-parallel processes (rank 0, the
+        """``scenario``: the scenario to train on (default: ``cfg.scenario``'s, with ``cfg.robots``
+        robots); ``mix_scenarios``: with ``cfg.scenario_mix``, the scenario of each of its names
+        (default: loaded by name, with ``cfg.robots`` robots). ``cfg.waypoints`` turns the planner
+        on in all of them.
+
+        ``rank``: this process's place among ``cfg.workers`` data-parallel processes (rank 0, the
         default, starts the others and alone writes the run folder; :mod:`hamron.train.workers`);
         ``resume``: the workers continue from the run's checkpoint too (:meth:`from_checkpoint`).
 
@@ -255,17 +262,35 @@ class Trainer:
         self.run_dir = Path(run_dir)
         use_threads(cfg.threads)
         self.device = resolve_device(cfg.device)
-        if scenario is None:
+        # With a mixture, the components (name -> scenario, weights from cfg.scenario_mix); the
+        # run's scenario is then its main component (the largest weight), the checkpoint's.
+        self.mix_scenarios: dict[str, Scenario] | None = None
+        if cfg.scenario_mix is not None:
+            if scenario is not None:
+                raise ValueError("scenario: a scenario_mix run takes its scenarios from mix_scenarios, not scenario")
+            if mix_scenarios is None:
+                mix_scenarios = load_mixture(cfg.scenario_mix, robots=cfg.robots)
+            if list(mix_scenarios) != list(cfg.scenario_mix):
+                raise ValueError(f"mix_scenarios: names {list(mix_scenarios)} differ from scenario_mix's {list(cfg.scenario_mix)}")
+            self.mix_scenarios = {name: with_waypoints(sc, cfg.waypoints) for name, sc in mix_scenarios.items()}
+            scenario = list(self.mix_scenarios.values())[main_component(list(cfg.scenario_mix.values()))]
+        elif scenario is None:
             scenario = load_scenario(cfg.scenario)
             if cfg.robots is not None:
                 scenario = scenario.with_robots(cfg.robots)
-        if cfg.waypoints:
-            scenario = scenario.with_planner(scenario.sim.planner.model_copy(update={"enabled": True}))
-        self.scenario = scenario
+        self.scenario = with_waypoints(scenario, cfg.waypoints)
         self.rank, self.world = rank, cfg.workers
         seed = worker_seed(cfg.seed, rank)
         # This process's share of the environments (E, B: local; batch_steps: all processes').
-        self.env = VectorEnv(scenario, num_envs=cfg.num_envs // cfg.workers, seed=seed, end_mode="respawn")
+        local_envs = cfg.num_envs // cfg.workers
+        if self.mix_scenarios is not None:
+            self.env = MixedVectorEnv(
+                list(self.mix_scenarios.values()), list(cfg.scenario_mix.values()), num_envs=local_envs, seed=seed, end_mode="respawn"
+            )
+            self.max_steps = self.env.max_steps  # [E]: the components' episode lengths may differ
+        else:
+            self.env = VectorEnv(self.scenario, num_envs=local_envs, seed=seed, end_mode="respawn")
+            self.max_steps = np.full(local_envs, self.scenario.sim.max_steps)
         self.E, self.R = self.env.num_envs, self.env.num_robots
         self.B = self.E * self.R
         if cfg.rollout_steps % cfg.chunk_len:
@@ -306,7 +331,7 @@ class Trainer:
         self.stop_requested_by_all = False  # an agreed stop: every worker has left its loop
         self.collective: Collective | None = None
         if self.world > 1 and rank == 0:
-            self.workers = WorkerGroup(cfg, self.run_dir, scenario, self.net_config, resume)
+            self.workers = WorkerGroup(cfg, self.run_dir, self.scenario, self.net_config, resume, self.mix_scenarios)
             self.collective = self.workers.collective
 
     def close(self) -> None:
@@ -329,8 +354,9 @@ class Trainer:
     @torch.no_grad()
     def collect(self) -> Rollout:
         """Step the environments ``rollout_steps`` times with the current policy."""
-        cfg, dev, sim = self.cfg, self.device, self.env.sim
-        buf = Buffers.allocate(cfg.rollout_steps, self.B, len(sim.ray_angles), sim.N, sim.node_dim, STATE_DIM, dev)
+        cfg, dev = self.cfg, self.device
+        n_rays, (N, F) = self.obs.lidar.shape[-1], self.obs.nodes.shape[-2:]  # N: a mixture's largest
+        buf = Buffers.allocate(cfg.rollout_steps, self.B, n_rays, N, F, STATE_DIM, dev)
         log = EpisodeLog(dt=self.scenario.sim.dt)
         returns: list[float] = []
         term_sums = {k: 0.0 for k in REWARD_TERMS}
@@ -368,7 +394,7 @@ class Trainer:
             returns += self.ep_return[ended].tolist()
             self.ep_return[ended | info["reset_agents"].reshape(-1)] = 0.0
             # A robot respawned mid-episode and cut off by the episode's end is not a timeout.
-            full = (info["outcome"] != TIMEOUT) | (info["ep_steps"] >= self.scenario.sim.max_steps)
+            full = (info["outcome"] != TIMEOUT) | (info["ep_steps"] >= self.max_steps[:, None])
             log.add_info(info, where=full)
             for k in REWARD_TERMS:
                 term_sums[k] += float(info[k].sum())
@@ -564,23 +590,42 @@ class Trainer:
         writer.write(status, self.global_step, self.num_updates * self.batch_steps, self.update, self.num_updates, self.saved_step)
 
     def record_evaluation(self, seed: int = 12345) -> None:
-        """One deterministic evaluation episode, drawn into the recording."""
+        """One deterministic evaluation episode, drawn into the recording; with a scenario mixture
+        one per component of weight > 0 (episode k: the k-th), and each one's success and
+        collision rate over its robots logged as ``scenarios/NAME/success_rate`` and
+        ``scenarios/NAME/collision_rate`` (NAME: the component's scenario name)."""
+        if self.mix_scenarios is None:
+            self._record_episode(self.scenario, seed)
+            return
+        scalars: dict[str, float] = {}
+        weights = self.cfg.scenario_mix
+        for k, sc in enumerate(sc for n, sc in self.mix_scenarios.items() if weights[n] > 0):
+            m = self._record_episode(sc, seed, episode=k).summary()
+            scalars[f"scenarios/{sc.name}/success_rate"] = m["success"].mean
+            scalars[f"scenarios/{sc.name}/collision_rate"] = m["collision"].mean
+        self.recorder.log_scalars(self.global_step, scalars)
+
+    def _record_episode(self, scenario: Scenario, seed: int, episode: int | None = None) -> EpisodeLog:
+        """Draw one deterministic episode on ``scenario`` into the recording; its robot-episodes."""
         from hamron.recording.world import WorldFrame
 
-        env = VectorEnv(self.scenario, num_envs=1, seed=seed, end_mode="remove")
+        env = VectorEnv(scenario, num_envs=1, seed=seed, end_mode="remove")
         obs = env.reset()
-        policy = LearnedPolicy(self.scenario.sim, self.net, deterministic=True, device=self.device)
+        policy = LearnedPolicy(scenario.sim, self.net, deterministic=True, device=self.device)
         self.net.train()  # LearnedPolicy switched it to eval(); the masks are chosen explicitly anyway
-        for k in range(self.scenario.sim.max_steps):
+        log = EpisodeLog(dt=scenario.sim.dt)
+        for k in range(scenario.sim.max_steps):
             state_before = env.state
             action = policy.act(obs.flat())
             frame = WorldFrame.from_state(
                 env.sim, state_before, 0, obs.lidar[0], policy.last_attention, policy.last_keep, nodes=obs.nodes[0], mask=obs.mask[0]
             )  # the drawing the sandbox's recordings use too (hamron.recording.world)
-            self.recorder.log_world(k * self.scenario.sim.dt, frame, self.global_step)
+            self.recorder.log_world(k * scenario.sim.dt, frame, self.global_step, episode=episode)
             obs, _, _, _, info = env.step(action.reshape(1, self.R, 2))
+            log.add_info(info)
             if info["env_done"][0]:
                 break
+        return log
 
     # ------------------------------------------------------------------ checkpoints
     def payload(self, full: bool) -> dict[str, Any]:
@@ -592,6 +637,8 @@ class Trainer:
             "model": self.net.state_dict(),
             "progress": {"global_step": self.global_step, "update": self.update, "wall_time": self.wall_time, "elapsed_s": self.elapsed()},
         }
+        if self.mix_scenarios is not None:  # the components, in order (their weights are train_config's)
+            p["scenario_mix"] = [{"name": k, "scenario": sc.model_dump(mode="json")} for k, sc in self.mix_scenarios.items()]
         if full:
             p["optimizer"] = self.opt.state_dict()
             p.update(self.process_state())
@@ -676,11 +723,26 @@ class Trainer:
             remove_stale_temporaries(Path(run_dir) / name)
         data = read_training_state(run_dir)
         cfg = resume_config(TrainConfig.model_validate(data["train_config"]), changes or {})
-        scenario = Scenario.model_validate(data["scenario"])
         net_config = parse_network_config(data.get("arch", DEFAULT_ARCH), data["net_config"])
-        trainer = cls(cfg, run_dir, scenario=scenario, net_config=net_config, recorder=recorder, resume=True)
+        if "scenario_mix" in data:
+            scenarios = {"mix_scenarios": mix_scenarios_of(data)}
+        else:
+            scenarios = {"scenario": Scenario.model_validate(data["scenario"])}
+        trainer = cls(cfg, run_dir, net_config=net_config, recorder=recorder, resume=True, **scenarios)
         trainer.restore(data)
         return trainer
+
+
+def with_waypoints(scenario: Scenario, waypoints: bool) -> Scenario:
+    """``scenario`` with the global planner turned on where ``waypoints`` (TrainConfig.waypoints)."""
+    if not waypoints:
+        return scenario
+    return scenario.with_planner(scenario.sim.planner.model_copy(update={"enabled": True}))
+
+
+def mix_scenarios_of(data: dict[str, Any]) -> dict[str, Scenario]:
+    """The components of a mixture checkpoint (``payload``'s ``scenario_mix``), name -> scenario."""
+    return {c["name"]: Scenario.model_validate(c["scenario"]) for c in data["scenario_mix"]}
 
 
 def read_training_state(run_dir: Path) -> dict[str, Any]:

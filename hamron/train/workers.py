@@ -156,12 +156,15 @@ def weights_digest(params: Iterable[torch.Tensor]) -> list[float]:
 class WorkerGroup:
     """Rank 0's side: starts the worker processes, connects to them, and ends them."""
 
-    def __init__(self, cfg, run_dir: Path, scenario, net_config, resume: bool):
+    def __init__(self, cfg, run_dir: Path, scenario, net_config, resume: bool, mix_scenarios=None):
+        """``scenario``: the run's; ``mix_scenarios``: a mixture run's components (name ->
+        scenario), each worker building its own share of them (``num_envs / workers``)."""
         world = cfg.workers
         self.store = dist.TCPStore(LOOPBACK, 0, world, True, timeout=START_TIMEOUT, wait_for_workers=False)
         setup = {
             "train_config": cfg.model_dump(mode="json"), "scenario": scenario.model_dump(mode="json"),
             "net_config": net_config.model_dump(mode="json"), "run_dir": str(run_dir), "resume": resume,
+            "scenario_mix": None if mix_scenarios is None else {k: sc.model_dump(mode="json") for k, sc in mix_scenarios.items()},
         }  # fmt: skip
         self.store.set("setup", json.dumps(setup))
         cmd = [sys.executable, "-m", "hamron.train.workers", "--port", str(self.store.port), "--world", str(world)]
@@ -220,10 +223,11 @@ def main(argv: list[str] | None = None) -> int:
     setup = json.loads(store.get("setup"))
     cfg = TrainConfig.model_validate(setup["train_config"])
     run_dir = Path(setup["run_dir"])
-    trainer = Trainer(
-        cfg, run_dir, scenario=Scenario.model_validate(setup["scenario"]),
-        net_config=parse_network_config(cfg.arch, setup["net_config"]), rank=args.rank,
-    )  # fmt: skip
+    if setup.get("scenario_mix") is not None:
+        scenarios = {"mix_scenarios": {k: Scenario.model_validate(v) for k, v in setup["scenario_mix"].items()}}
+    else:
+        scenarios = {"scenario": Scenario.model_validate(setup["scenario"])}
+    trainer = Trainer(cfg, run_dir, net_config=parse_network_config(cfg.arch, setup["net_config"]), rank=args.rank, **scenarios)
     if setup["resume"]:
         trainer.restore(read_training_state(run_dir))
     store.set(f"ready/{args.rank}", "1")
