@@ -6,7 +6,8 @@ keyed by entity name under the episode's path: ``walls`` and ``obstacles`` (stat
 per episode), ``humans``, ``robots``, ``robots/heading``, ``goals`` (crosses), ``lidar`` (hit
 points), ``attention`` (edges robot -> kept entity, coloured and thickened by weight),
 ``predictions`` (the trajectory each active robot's detector predicts for every robot and human it
-sees: observed position then ``horizon`` predicted ones, world frame). Colours are
+sees: observed position then ``horizon`` predicted ones, world frame), and with global waypoints
+``paths`` (each active robot's planned path) and ``waypoints``. Colours are
 :mod:`hamron.palette`'s. Nothing here knows about training: training's evaluation episodes
 (:mod:`~hamron.recording.writer`) and the sandbox's recordings (:mod:`~hamron.recording.episodes`)
 draw with these same functions.
@@ -33,6 +34,8 @@ WALL_RADIUS = 0.03  # m
 EDGE_RADIUS = (0.01, 0.05)  # m: at weight 0 and 1
 PREDICTION_RADIUS = 0.015  # m
 PREDICTION_ALPHA = 170
+PATH_RADIUS = 0.02  # m
+WAYPOINT_RADIUS = 0.08  # m
 
 
 # Line strips of equal length go to Rerun as one Arrow array built from numpy: its own conversion
@@ -75,6 +78,11 @@ class WorldFrame:
     predictions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  # [P, horizon+1, 2]
     prediction_robot: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # [P] observer robot
     prediction_kind: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # [P] 1 robot, 2 human
+    # Global waypoints (``planned`` only when the simulator plans them): the path of each active
+    # robot, padded with its goal to the planner's corner count, and the waypoint it steers at.
+    planned: bool = False
+    paths: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  # [K, MAX_PATH_POINTS, 2]
+    waypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # [K, 2]
 
     @classmethod
     def from_state(
@@ -141,6 +149,11 @@ class WorldFrame:
             observer = i.astype(np.int64)
 
         preds, pred_robot, pred_kind = _predictions(sim, pos, yaw, active, nodes, mask)
+        plans = state.plans
+        planned = {} if plans is None else {
+            "planned": True, "paths": np.array(plans.path[e, active], np.float64),
+            "waypoints": np.array(plans.waypoint[e, active], np.float64),
+        }  # fmt: skip
 
         return cls(
             walls=np.array(state.walls[e], np.float64),
@@ -159,6 +172,7 @@ class WorldFrame:
             predictions=preds,
             prediction_robot=pred_robot,
             prediction_kind=pred_kind,
+            **planned,
         )
 
 
@@ -206,9 +220,11 @@ def _edge_style(weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def static_archetypes(frame: WorldFrame) -> dict[str, object]:
-    """Entity name -> archetype of what stays put for a whole episode (log them ``static``)."""
+    """Entity name -> archetype of what stays put for a whole episode (log them ``static``).
+    Zero-length wall rows (a procedural layout's unused ones, far outside the arena) are left out."""
+    walls = frame.walls[(frame.walls[:, :2] != frame.walls[:, 2:]).any(1)]
     return {
-        "walls": rr.LineStrips2D(_strips(frame.walls.reshape(-1, 2, 2)), radii=WALL_RADIUS, colors=_rgba(palette.WALL), draw_order=10.0),
+        "walls": rr.LineStrips2D(_strips(walls.reshape(-1, 2, 2)), radii=WALL_RADIUS, colors=_rgba(palette.WALL), draw_order=10.0),
         "obstacles": rr.Points2D(
             frame.obstacles[:, :2], radii=frame.obstacles[:, 2], colors=_rgba(palette.OBSTACLE), draw_order=20.0
         ),
@@ -226,7 +242,11 @@ def frame_archetypes(frame: WorldFrame) -> dict[str, object]:
         [np.stack([g + (-d, -d), g + (d, d)], 1), np.stack([g + (-d, d), g + (d, -d)], 1)]
     )  # [2R, 2, 2]
     edge_colors, edge_radii = _edge_style(frame.edge_weight)
-    return {
+    planned = {} if not frame.planned else {
+        "paths": rr.LineStrips2D(_strips(frame.paths), radii=PATH_RADIUS, colors=_rgba(palette.ROBOT, PREDICTION_ALPHA), draw_order=25.0),
+        "waypoints": rr.Points2D(frame.waypoints, radii=WAYPOINT_RADIUS, colors=_rgba(palette.ROBOT), draw_order=56.0),
+    }  # fmt: skip
+    return planned | {
         "humans": rr.Points2D(frame.human_pos, radii=frame.human_radius, colors=_rgba(palette.HUMAN), draw_order=50.0),
         "robots": rr.Points2D(
             frame.robot_pos,

@@ -249,3 +249,19 @@ def test_procedural_layouts_redraw_their_walls_and_paths_on_reset(make_client):
         assert scene.h["paths"].points.shape[0] == int((pl.count[0] - 1).sum())
         drawn_counts.add(len(real))
     assert len(drawn_counts) > 1, "the layouts drawn all had the same number of walls"
+
+
+def test_a_sandbox_recording_draws_the_paths_and_waypoints(make_client, workspace, monkeypatch, tmp_path):
+    from hamron.recording.layout import episode_prefix
+    from hamron.recording.reader import entity_paths
+    from tests.helpers import private_xdg_dirs
+
+    private_xdg_dirs(tmp_path, monkeypatch)
+    c = make_client("doorway", policy="orca")
+    c.post("/api/sim/settings", json={"waypoints": True})
+    assert c.post("/api/recording/start", json={"name": "wp"}).status_code == 201
+    c.post("/api/sim/step", json={"steps": 3})
+    c.post("/api/recording/stop")
+    paths = entity_paths(workspace / "recordings" / "wp.rrd")
+    episode = episode_prefix(c.app.state.sandbox.episode)
+    assert {f"{episode}/paths", f"{episode}/waypoints"} <= set(paths), sorted(paths)[:30]

@@ -110,3 +110,37 @@ def test_training_evaluation_draws_predictions(tmp_path):
     chunks = [c for c in RrdReader(path).stream().to_chunks() if c.entity_path == "/eval/step_00000000/predictions"]
     strips = [s for c in chunks for s in c.to_record_batch().column("LineStrips2D:strips").to_pylist()]
     assert len(strips) > 0 and max(len(s) for s in strips) > 0  # the robots see each other and the human
+
+
+def test_global_waypoints_draw_each_active_robots_path_and_waypoint(tmp_path):
+    """With the planner on, the frame holds every active robot's planned path and waypoint and
+    the recording draws them (``paths``, ``waypoints``); without it, neither entity is logged.
+    Zero-length wall rows (a layout's padding) are not drawn."""
+    from hamron.recording.world import static_archetypes
+    from hamron.sim.planner import MAX_PATH_POINTS
+    from hamron.sim.scenario import load_scenario
+    from hamron.sim.simulator import Simulator
+
+    doorway = load_scenario("doorway")
+    sim = Simulator(doorway.with_planner(doorway.sim.planner.model_copy(update={"enabled": True})), 1)
+    st, obs = sim.reset(np.random.default_rng(0))
+    st.robot_active[0, 1] = False  # robot 1 left the world: no path of its own
+    f = WorldFrame.from_state(sim, st, 0, obs.lidar[0])
+    keep = np.array([0, 2])
+    assert f.planned and f.paths.shape == (2, MAX_PATH_POINTS, 2)
+    np.testing.assert_array_equal(f.paths, st.plans.path[0, keep])
+    np.testing.assert_array_equal(f.waypoints, st.plans.waypoint[0, keep])
+    arch = frame_archetypes(f)
+    assert len(arch["paths"].strips.as_arrow_array()) == 2 and len(arch["waypoints"].positions.as_arrow_array()) == 2
+    path = tmp_path / "train.rrd"
+    with TrainRecorder(path, "rid", resume=False) as rec:
+        rec.log_world(0.0, f, step=8)
+    assert {"eval/step_00000008/paths", "eval/step_00000008/waypoints"} <= set(entity_paths(path))
+    plain = Simulator(doorway, 1)
+    st2, obs2 = plain.reset(np.random.default_rng(0))
+    f2 = WorldFrame.from_state(plain, st2, 0, obs2.lidar[0])
+    assert not f2.planned and "paths" not in frame_archetypes(f2) and "waypoints" not in frame_archetypes(f2)
+    # A padding row far outside the arena is left out of the walls drawn.
+    W = len(f2.walls)
+    f2.walls = np.concatenate([f2.walls, [[1e6, 1e6, 1e6, 1e6]]])
+    assert len(static_archetypes(f2)["walls"].strips.as_arrow_array()) == W
