@@ -211,3 +211,61 @@ def test_two_workers_each_take_their_share_and_resume_exactly(tmp_path):
         without_clocks(read_checkpoint(tmp_path / "a" / TRAINING_FILE)),
         without_clocks(read_checkpoint(tmp_path / "b" / TRAINING_FILE)),
     )
+
+
+def test_hamron_train_on_a_mixture_resumes_and_exports(tmp_path, monkeypatch, capsys):
+    """The command line end to end: a mixture of two shipped scenarios, recorded (an evaluation
+    episode per component), resumed with a larger budget, exported."""
+    from hamron.recording.reader import read_scalars
+
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
+    run = tmp_path / "runs" / "mix"
+    small = [
+        "--robots",
+        "2",
+        "--num-envs",
+        "2",
+        "--rollout-steps",
+        "16",
+        "--chunk-len",
+        "8",
+        "--num-minibatches",
+        "2",
+        "--no-progress",
+    ]
+    update = 2 * 2 * 16
+    args = ["--scenario-mix", "open_crossing=1,corridor=1", *small, "--eval-every", "1"]
+    assert main(["train", "--run", str(run), "--steps", str(update), *args]) == 0
+    assert "training a mixture of open_crossing (1 envs), corridor (1 envs)" in capsys.readouterr().out
+    assert (
+        main(
+            [
+                "train",
+                "--run",
+                str(run),
+                "--resume",
+                "--steps",
+                str(2 * update),
+                "--scenario-mix",
+                "open_crossing=1,corridor=1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    data = read_checkpoint(run / TRAINING_FILE)
+    assert data["progress"]["update"] == 2 and data["train_config"]["scenario_mix"] == {
+        "open_crossing": 1.0,
+        "corridor": 1.0,
+    }
+    assert data["scenario"]["name"] == "open_crossing" and [c["name"] for c in data["scenario_mix"]] == [
+        "open_crossing",
+        "corridor",
+    ]
+    scalars = read_scalars(run / "train.rrd")
+    assert [s for s, _ in scalars["scenarios/corridor/success_rate"]] == [update, 2 * update]
+    assert main(["train", "--run", str(run), "--resume", "--scenario-mix", "open_crossing=1,corridor=2"]) == 2
+    assert "--scenario-mix open_crossing=1.0,corridor=2.0 differs from the run's saved value" in capsys.readouterr().err
+    out = tmp_path / "checkpoints" / "mix"
+    assert main(["export", "--run", str(run), "--out", str(out), "--episodes", "1"]) == 0
+    assert [c["name"] for c in read_checkpoint(out / POLICY_FILE)["scenario_mix"]] == ["open_crossing", "corridor"]
