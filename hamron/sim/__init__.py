@@ -11,7 +11,8 @@
   inputs) and :mod:`~hamron.sim.parallel` (serial/parallel twins);
 - :mod:`~hamron.sim.observation`: what a robot receives; :mod:`~hamron.sim.metrics`: the
   episode log and its figures;
-- shells: :mod:`~hamron.sim.env` (``VectorEnv``, auto-reset), :mod:`~hamron.sim.pettingzoo_env`;
+- shells: :mod:`~hamron.sim.env` (``VectorEnv``, auto-reset), :mod:`~hamron.sim.pettingzoo_env`,
+  :mod:`~hamron.sim.mixture` (``MixedVectorEnv``: one VectorEnv per scenario of a weighted mixture);
   extras: :mod:`~hamron.sim.occupancy`, :mod:`~hamron.sim.render`;
 - :mod:`~hamron.sim.shapes`: polygon obstacles and the static world as shapely geometry, for
   everything outside the kernels (validation, occupancy grid, drawing, hit tests).
