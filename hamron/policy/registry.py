@@ -20,13 +20,20 @@ def load_policy(
 
     if spec in BASELINE_NAMES:
         return make_baseline(spec, sim)
-    path = Path(spec)
-    if not path.exists():
-        entries = checkpoint_entries(Workspace.at().checkpoints if checkpoints is None else checkpoints)
-        if spec not in entries:
-            known = ", ".join([*BASELINE_NAMES, *entries])
-            raise ValueError(f"policy {spec!r}: not a policy name ({known}) and no such checkpoint path")
-        path = entries[spec].path
+    path = checkpoint_path(spec, checkpoints, also_known=BASELINE_NAMES)
     from hamron.policy.checkpoint import load_checkpoint_policy
 
     return load_checkpoint_policy(path, sim, device=device, deterministic=deterministic)
+
+
+def checkpoint_path(spec: str, checkpoints: Path | None = None, also_known: tuple[str, ...] = ()) -> Path:
+    """The checkpoint ``spec`` names: a path, or a checkpoint name (the shipped ones, then those
+    in ``checkpoints``, default the current workspace's ``checkpoints/``)."""
+    path = Path(spec)
+    if path.exists():
+        return path
+    entries = checkpoint_entries(Workspace.at().checkpoints if checkpoints is None else checkpoints)
+    if spec not in entries:
+        known = ", ".join([*also_known, *entries])
+        raise ValueError(f"policy {spec!r}: not a policy name ({known}) and no such checkpoint path")
+    return entries[spec].path

@@ -27,6 +27,10 @@ class TrainConfig(BaseModel):
         False,
         description="Turn the global planner on (sim.planner.enabled) in the training scenario: the robots steer at waypoints along a path on the static map, and the checkpoint takes it wherever it runs (docs/design.md, Global waypoints).",
     )
+    init_from: str | None = Field(
+        None,
+        description="Start from the network of this checkpoint (a name, as for hamron simulate --policy, or a path) instead of a fresh initialisation; its architecture must be arch's, and the optimiser starts fresh: fine-tunes a trained policy on other scenarios.",
+    )
     total_steps: int = Field(10_000_000, ge=1, description="Training budget in robot-steps (agent transitions).")
     seed: int = Field(0, ge=0, le=SEED_MAX, description="Seed of the environments, the network initialisation and sampling.")
     device: str = Field("cpu", description="Torch device: 'cpu', 'cuda' or 'auto' (a GPU when present).")

@@ -33,10 +33,11 @@ from pydantic import BaseModel
 from tqdm import tqdm
 
 from hamron.files import remove_stale_temporaries
-from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, read_checkpoint, save_checkpoint
+from hamron.policy.checkpoint import POLICY_FILE, TRAINING_FILE, check_compatible, read_checkpoint, save_checkpoint
 from hamron.policy.hamron_net import sample_gumbel
 from hamron.policy.learned import LearnedPolicy
 from hamron.policy.networks import DEFAULT_ARCH, architecture_of, build_network, network_config, parse_network_config
+from hamron.policy.registry import checkpoint_path
 from hamron.sim.env import VectorEnv
 from hamron.sim.metrics import EpisodeLog
 from hamron.sim.mixture import MixedVectorEnv, load_mixture, main_component
@@ -296,10 +297,17 @@ class Trainer:
         if cfg.rollout_steps % cfg.chunk_len:
             raise ValueError("chunk_len must divide rollout_steps")
         torch.manual_seed(cfg.seed)
+        initial = None if (resume or cfg.init_from is None) else read_checkpoint(checkpoint_path(cfg.init_from))
+        if initial is not None and net_config is None:
+            net_config = parse_network_config(initial.get("arch", DEFAULT_ARCH), initial["net_config"])
+            check_compatible(net_config, scenario.sim, cfg.init_from)
         self.net_config = net_config or network_config(cfg.arch, scenario.sim)
         if architecture_of(self.net_config) != cfg.arch:
-            raise ValueError(f"arch: the run trains {cfg.arch!r}, the network config given is {architecture_of(self.net_config)!r}'s")
+            where = f"the checkpoint {cfg.init_from!r} holds" if initial is not None else "the network config given is"
+            raise ValueError(f"arch: the run trains {cfg.arch!r}, {where} {architecture_of(self.net_config)!r}'s")
         self.net = build_network(self.net_config).to(self.device)
+        if initial is not None:  # TrainConfig.init_from: fine-tune its weights
+            self.net.load_state_dict(initial["model"])
         self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=1e-5)
         loss_fn = make_minibatch_loss(cfg, self.device.type)
         self._loss_fn = torch.compile(loss_fn, dynamic=False) if cfg.compile in ("update", "both") else loss_fn
