@@ -15,6 +15,7 @@ installed package.
 from __future__ import annotations
 
 import os
+from collections.abc import Collection
 from pathlib import Path
 
 from hamron.policy.baselines import BASELINE_NAMES
@@ -24,6 +25,7 @@ from hamron.workspace import POLICY_FILE, Entry, Workspace, checkpoint_entries
 
 DEFAULT_SCENARIO = "paper_default"
 FALLBACK_POLICY = "orca"
+DEFAULT_WALLS_POLICY = "hamron_generalist_3r"  # the sandbox's default on scenes with walls (app/sandbox.py)
 RUN_PREFIX = "run:"  # a policy spec ``run:NAME``: the latest policy export of runs/NAME/
 
 
@@ -152,11 +154,11 @@ class Catalog:
             })  # fmt: skip
         return out
 
-    def best_checkpoint(self) -> str | None:
+    def best_checkpoint(self, exclude: Collection[str | None] = ()) -> str | None:
         """The checkpoint the sandbox opens with: a checkpoint named ``hamron*`` first (the
-        newest if several), else the newest checkpoint; unreadable ones are skipped; None when
-        there is none."""
-        paths = self.readable_checkpoint_paths()
+        newest if several), else the newest checkpoint; unreadable ones and those in ``exclude``
+        are skipped; None when there is none."""
+        paths = {n: p for n, p in self.readable_checkpoint_paths().items() if n not in exclude}
         if not paths:
             return None
         hamron = [n for n in paths if n.lower().startswith("hamron")]

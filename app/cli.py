@@ -1,6 +1,6 @@
 """``hamron-viz``: the browser sandbox.
 
-    hamron-viz serve [--scenario NAME|FILE] [--policy NAME] [--workspace DIR] [--host 127.0.0.1] [--port 8000] [--viser-port 8080]
+    hamron-viz serve [--scenario NAME|FILE] [--policy NAME] [--walls-policy NAME|none] [--workspace DIR] [--host 127.0.0.1] [--port 8000] [--viser-port 8080]
     hamron-viz screenshot [--out docs/sandbox.png] [--scenario NAME] [--policy NAME] [--workspace DIR] [--steps N] [--tab Editor] [--waypoints]
     hamron-viz review PATH.rrd [--web-port N]
 
@@ -24,7 +24,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("serve", help="serve the sandbox: the REST API and landing page, and the viser scene")
     s.add_argument("--scenario", default="paper_default", help="scenario name (shipped, or WORKSPACE/scenarios/NAME.json) or JSON file")
-    s.add_argument("--policy", default=None, help="policy of every robot: straight, social_force, orca or a checkpoint name (default: the best checkpoint)")
+    s.add_argument("--policy", default=None, help="policy of every robot: straight, social_force, orca or a checkpoint name (default: the best checkpoint, or --walls-policy where the scene has walls)")
+    s.add_argument(
+        "--walls-policy", default=None, metavar="NAME",
+        help=(
+            "policy of the robots left on the default where the scene has walls (walls, a procedural layout, polygon or box obstacles):"
+            " default hamron_generalist_3r (app.catalog.DEFAULT_WALLS_POLICY; the best checkpoint runs in its place while it is missing);"
+            " none: the best checkpoint everywhere"
+        ),
+    )  # fmt: skip
     s.add_argument("--workspace", default=None, metavar="DIR", help="folder of your scenarios/, checkpoints/, runs/ and recordings/ (default: the current folder)")
     s.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only; any other address makes writes need a token)")
@@ -99,6 +107,7 @@ def cmd_serve(args) -> int:
         app = create_app(
             args.scenario, policy=args.policy, seed=args.seed, host=args.host, viser_port=args.viser_port,
             workspace=args.workspace, autoplay=args.play, token=token, max_runs=args.max_runs, run_nice=args.run_nice,
+            **({} if args.walls_policy is None else {"walls_policy": args.walls_policy}),
         )  # fmt: skip
     except (ScenarioError, ValueError, KeyError) as e:
         print(f"hamron-viz: {e}", file=sys.stderr)
@@ -120,6 +129,8 @@ def cmd_serve(args) -> int:
             print(f"hamron sandbox: {sb.scenario.name}, {sb.sim.R} robots running {', '.join(sorted(set(sb.policy_specs)))}", flush=True)
             print(f"  scene (viser):        http://{host}:{app.state.viser_port}", flush=True)
             print(f"  workspace:            {app.state.catalog.workspace.root}", flush=True)
+            if sb.walls_note is not None:
+                print(f"  note: {sb.walls_note}", flush=True)
             print(f"  landing page and API: http://{host}:{args.port}/  (OpenAPI: http://{host}:{args.port}/docs)", flush=True)
 
     server.startup = startup

@@ -26,7 +26,7 @@ from .editor import EditError, EntityRef
 from .geometry import ground_point
 from .recorder import RecordingError, SandboxRecorder
 from .runs import RunManager
-from .sandbox import STATUS_TEXT, Sandbox, WorldSnapshot
+from .sandbox import AUTO_POLICY, STATUS_TEXT, Sandbox, WorldSnapshot
 from .scene import SceneView
 from .schema import RunPolicyState
 from .train_tab import TrainPanel
@@ -348,9 +348,9 @@ class SandboxGui:
                 self.record_md = gui.add_markdown("")
             self.robot = gui.add_dropdown("Robot", options=["0"], initial_value="0")
             self.robot.on_update(self._robot_changed)
-            names = cat.policy_names()
+            names = [AUTO_POLICY, *cat.policy_names()]
             first = sb.policy_specs[0] if sb.policy_specs[0] in names else names[0]
-            self.policy = gui.add_dropdown("Policy", options=names, initial_value=first)
+            self.policy = gui.add_dropdown("Policy", options=names, initial_value=first, hint="auto: the default (on scenes with walls, the walls policy below)")
             self.apply_to = gui.add_dropdown("Apply to", options=["all robots", "selected robot"], initial_value="all robots")
             gui.add_button("Apply policy", icon=viser.Icon.ROBOT).on_click(self._apply_policy)
             self.waypoints = gui.add_checkbox(
@@ -359,6 +359,12 @@ class SandboxGui:
             )  # fmt: skip
             self.waypoints.on_update(self._waypoints_changed)
             self.waypoints_md = gui.add_markdown("")
+            self.walls = gui.add_dropdown(
+                "Policy on scenes with walls", options=walls_options(cat.policy_names(), sb.walls_policy), initial_value=walls_value(sb.walls_policy),
+                hint="What robots left on the default (auto) run where the scene has walls, a layout, polygons or boxes; none: the plain default",
+            )  # fmt: skip
+            self.walls.on_update(self._walls_changed)
+            self.walls_md = gui.add_markdown(walls_text(sb.walls_policy, sb.walls_note))
             self.checkpoint_md = gui.add_markdown(unreadable_text(cat.unreadable_checkpoints()))
             labels = list(RELOAD_LABELS.values())
             self.reload = gui.add_dropdown("Reload run:NAME policies", options=labels, initial_value=RELOAD_LABELS[sb.reload_mode])
@@ -448,6 +454,17 @@ class SandboxGui:
         except EditError as err:
             self.notify("error", f"global waypoints refused: {err}", e.client)
             self.waypoints.value = self.sb.waypoints
+
+    def _walls_changed(self, e) -> None:
+        if e.client is None:
+            return
+        try:
+            name = self.sb.set_walls_policy(self.walls.value)
+        except (KeyError, ValueError) as err:
+            self.notify("error", f"walls policy refused: {err}", e.client)
+            self.walls.value = walls_value(self.sb.walls_policy)
+            return
+        self.notify("info", f"policy on scenes with walls: {name or 'none (the plain default)'}", e.client)
 
     def _reload_changed(self, e) -> None:
         if e.client is not None:
@@ -570,6 +587,13 @@ class SandboxGui:
         text = waypoints_text(sb.waypoints, s.path is not None, sb.planner_policy())
         if self.waypoints_md.content != text:
             self.waypoints_md.content = text
+        if walls_value(sb.walls_policy) not in self.walls.options:  # set from the API: a name not listed yet
+            self.walls.options = walls_options(sb.catalog.policy_names(), sb.walls_policy)
+        if self.walls.value != walls_value(sb.walls_policy):
+            self.walls.value = walls_value(sb.walls_policy)
+        text = walls_text(sb.walls_policy, sb.walls_note)
+        if self.walls_md.content != text:
+            self.walls_md.content = text
         runs = run_policies_text(sb.run_policies())
         if self.runs_md.content != runs:
             self.runs_md.content = runs
@@ -582,7 +606,8 @@ class SandboxGui:
         rows = ["| robot | status | policy |", "|---|---|---|"]
         for i in range(len(s.robot_pos)):
             mark = " ◀" if i == s.selected else ""
-            rows.append(f"| R{i}{mark} | {STATUS_TEXT[int(s.status[i])]} | {s.policies[i]} |")
+            auto = " (auto)" if sb.policy_auto[i] else ""
+            rows.append(f"| R{i}{mark} | {STATUS_TEXT[int(s.status[i])]} | {s.policies[i]}{auto} |")
         tot = m.total
         fig = lambda x, unit: "n/a" if x is None else f"{x:.1f}{unit}"  # noqa: E731
         self.metrics_md.content = (
@@ -606,8 +631,11 @@ class SandboxGui:
     def refresh_lists(self) -> None:
         """Pick up checkpoints and scenario files that appeared (the tick thread calls this)."""
         names = self.sb.catalog.policy_names()
-        if list(self.policy.options) != names:
-            self.policy.options = names
+        if list(self.policy.options) != [AUTO_POLICY, *names]:
+            self.policy.options = [AUTO_POLICY, *names]
+        walls = walls_options(names, self.sb.walls_policy)
+        if list(self.walls.options) != walls:
+            self.walls.options = walls
         text = unreadable_text(self.sb.catalog.unreadable_checkpoints())
         if self.checkpoint_md.content != text:
             self.checkpoint_md.content = text
@@ -643,6 +671,25 @@ def waypoints_text(requested: bool, on: bool, policy: str | None) -> str:
     return "Global waypoints **on**: each robot steers at a waypoint along its planned path." if on else ""
 
 
+def walls_value(setting: str | None) -> str:
+    """The walls dropdown's value for the setting (None: 'none')."""
+    return "none" if setting is None else setting
+
+
+def walls_options(names: list[str], setting: str | None) -> list[str]:
+    """The walls dropdown's options: 'none', the policies, and the setting even while missing."""
+    return ["none", *names, *([setting] if setting is not None and setting not in names else [])]
+
+
+def walls_text(setting: str | None, note: str | None) -> str:
+    """The note under the walls dropdown: why the walls policy is not used, or what it does."""
+    if note is not None:
+        return f"**Note.** {note}"
+    if setting is None:
+        return "Robots on the default (auto) run the plain default on every scene."
+    return f"Robots on the default (auto) run **{setting}** where the scene has walls (a layout, polygons or boxes count)."
+
+
 def unreadable_text(problems: dict[str, str]) -> str:
     """The note under the policy dropdown on checkpoints left out of it ('' when none)."""
     if not problems:
@@ -651,4 +698,7 @@ def unreadable_text(problems: dict[str, str]) -> str:
     return f"Checkpoints that cannot be loaded (not in the list):\n{rows}"
 
 
-__all__ = ["EditorTools", "RELOAD_LABELS", "SandboxGui", "TOOLS", "run_policies_text", "unreadable_text", "waypoints_text"]
+__all__ = [
+    "EditorTools", "RELOAD_LABELS", "SandboxGui", "TOOLS", "run_policies_text", "unreadable_text", "walls_options", "walls_text",
+    "walls_value", "waypoints_text",
+]  # fmt: skip

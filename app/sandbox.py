@@ -35,6 +35,13 @@ any policy. The planner is a setting of the simulator, so turning it on or off (
 policy that brings it) restarts the episode with the same seed; every reset (an edit, a load,
 the next episode) plans again on the new static map. ``self.scenario`` stays the scenario as
 the user made it: saving, editing and training the live scene never bake the planner in.
+
+Scenes with walls: robots start on the *automatic default* policy, which is the plain default
+(:meth:`Sandbox.best_policy`) on an open scene and the walls policy (``walls_policy``, by default
+``hamron_generalist_3r``) on a scene with walls (:func:`has_walls`). Every install of a scenario
+(a load, an edit) gives the robots still on the automatic default the one the new scene calls
+for; a robot whose policy the user picked keeps it. A walls policy that is missing or cannot run
+here leaves the plain default in its place, said once (a warning, and ``walls_note``).
 """
 
 from __future__ import annotations
@@ -60,7 +67,7 @@ from hamron.sim.spawn import GenerationError
 from hamron.sim.state import OUTCOME_NAMES, RUNNING, SUCCESS, TIMEOUT, State
 
 from . import editor
-from .catalog import FALLBACK_POLICY, Catalog, is_run_policy
+from .catalog import DEFAULT_WALLS_POLICY, FALLBACK_POLICY, Catalog, is_run_policy
 from .run_policy import RELOAD_MODES, RunVersion, RunWatch, Stamp, file_stamp, load_run_policy
 from .schema import HumanState, LiveMetrics, ObstacleState, RobotState, RunPolicyState, Totals, WallState, WorldState
 
@@ -69,6 +76,23 @@ TRAIL_LENGTH = 16  # positions kept per body for the trails
 STATUS_TEXT = {RUNNING: "running", SUCCESS: "arrived", TIMEOUT: "timeout"} | {
     c: "collided (" + OUTCOME_NAMES[c].removeprefix("collision_") + ")" for c in COLLISIONS
 }
+
+AUTO_POLICY = "auto"  # a policy spec: the automatic default (the walls policy on a scene with walls)
+
+
+def has_walls(sc: Scenario) -> bool:
+    """Whether ``sc`` has walls beyond the arena's border: fixed walls, a procedural layout, or
+    polygon or box obstacles (fixed or drawn), the straight edges a policy trained on round
+    obstacles alone meets unprepared."""
+    obs = sc.obstacles
+    return bool(sc.walls) or sc.layout is not None or bool(obs.polygons) or obs.random_boxes.count > 0
+
+
+def walls_policy_setting(name: str | None) -> str | None:
+    """The walls policy a setting names: None for off ('none', '' or None), else the name."""
+    name = None if name is None else name.strip()
+    return None if not name or name.lower() == "none" else name
+
 
 def sandbox_scenario(sc: Scenario) -> Scenario:
     """The scenario as the sandbox simulates it: evaluation's 'remove' end mode."""
@@ -143,8 +167,13 @@ class WorldSnapshot:
 class Sandbox:
     """The live world. Construct, then call methods from any thread."""
 
-    def __init__(self, scenario: Scenario, catalog: Catalog | None = None, policy: str | None = None, seed: int = 0):
-        """``policy``: the policy of every robot at start (None: the best shipped one)."""
+    def __init__(
+        self, scenario: Scenario, catalog: Catalog | None = None, policy: str | None = None, seed: int = 0,
+        walls_policy: str | None = DEFAULT_WALLS_POLICY,
+    ):  # fmt: skip
+        """``policy``: the policy of every robot at start (None: the automatic default);
+        ``walls_policy``: the automatic default on a scene with walls (None: the plain default
+        everywhere)."""
         self.lock = threading.RLock()
         self.catalog = Catalog() if catalog is None else catalog
         self._frame_listeners: list[Callable[[WorldSnapshot], None]] = []
@@ -160,7 +189,10 @@ class Sandbox:
         self.policies: dict[str, Policy] = {}  # loaded policies by name
         self.runs: dict[str, RunWatch] = {}  # the file behind each loaded run:NAME policy
         self.reload_mode = "episode"  # RELOAD_MODES
-        self.default_policy = FALLBACK_POLICY  # the policy of robots an edit adds
+        self.default_policy: str | None = None  # the policy of robots an edit adds (None: the automatic default)
+        self.walls_policy = walls_policy_setting(walls_policy)  # the automatic default on a scene with walls (None: off)
+        self.walls_note: str | None = None  # why the walls policy is not used where it should be (None: nothing to say)
+        self._walls_told: str | None = None  # the walls policy whose absence was told (told once)
         self.generation = editor.generation_of(scenario)  # what "randomise" draws from
         self.waypoints = False  # the "Global waypoints" toggle: the planner on for every policy
         # The world; _install replaces it when the scenario changes.
@@ -168,6 +200,8 @@ class Sandbox:
         self.sim = sandbox_simulator(scenario)
         self.layout = 1
         self.policy_specs = [FALLBACK_POLICY] * self.sim.R
+        self.policy_auto = [True] * self.sim.R  # [R] the robot runs the automatic default (no one picked its policy)
+        self.auto_spec = FALLBACK_POLICY  # the automatic default as last given to the robots on it
         self.node_kind, self.node_index = self.sim.node_table  # [R, N] each
         # The episode; _start_episode_locked fills in the placeholders below.
         self.episode = 0
@@ -183,18 +217,82 @@ class Sandbox:
         self.attention = np.empty((0, 0), np.float32)  # [R, N] (nan where not learned)
         self.keep = np.empty((0, 0), np.float32)  # [R, N] 0/1 (nan where not learned)
         self.learned = np.empty(0, bool)  # [R]
-        spec = policy or self.best_policy()
         try:
-            self._set_policy_locked(None, spec)
+            if policy is None:
+                self._apply_auto_locked()
+            else:
+                self._set_policy_locked(None, policy)
         except (KeyError, ValueError) as e:
-            self.notify("warning", f"policy {spec!r} could not be used ({e}); running {FALLBACK_POLICY}")
+            self.notify("warning", f"policy {policy or self.best_policy()!r} could not be used ({e}); running {FALLBACK_POLICY}")
         if self._fit_planner_locked():  # the policy was trained with waypoints: draw with them
             self.seed, self.rng, self.state, self.obs = self._draw(self.seed)
         self._start_episode_locked()
 
     # ----------------------------------------------------------------- listing
     def best_policy(self) -> str:
-        return self.catalog.best_checkpoint() or FALLBACK_POLICY
+        """The plain default: the best checkpoint (:meth:`Catalog.best_checkpoint`) that is no
+        walls policy (neither the setting's nor ``DEFAULT_WALLS_POLICY``), else ORCA."""
+        return self.catalog.best_checkpoint(exclude={DEFAULT_WALLS_POLICY, self.walls_policy}) or FALLBACK_POLICY
+
+    # ------------------------------------------------------------ automatic default
+    def _auto_policy_locked(self, fresh: bool = False) -> tuple[str, bool]:
+        """The automatic default for the live scenario: the walls policy on a scene with walls
+        (loaded here, to check it runs), else the plain default; and whether the walls policy was
+        loaded. A walls policy that is missing or cannot run gives the plain default, said once."""
+        plain = self.best_policy()
+        self.auto_spec = plain
+        if self.walls_policy is None or not has_walls(self.scenario):
+            self.walls_note = None
+            return plain, False
+        wanted = self.walls_policy
+        try:
+            name, _ = self.catalog.resolve_policy(wanted)
+            self._policy(name, fresh=fresh)
+        except KeyError:
+            why = "is not available (no such policy or checkpoint)"
+        except ValueError as e:  # CheckpointError included: it does not fit these settings
+            why = f"cannot run here ({e})"
+        else:
+            self.walls_note = None
+            self.auto_spec = name
+            return name, True
+        self.walls_note = f"The policy for scenes with walls, {wanted}, {why}: robots on the automatic default run {plain} instead."
+        if self._walls_told != wanted:
+            self._walls_told = wanted
+            self.notify("warning", self.walls_note)
+        return plain, False
+
+    def _apply_auto_locked(self) -> None:
+        """Give the robots on the automatic default the one the live scene calls for."""
+        auto, _ = self._auto_policy_locked()
+        self._policy(auto)
+        self.policy_specs = [auto if a else s for s, a in zip(self.policy_specs, self.policy_auto, strict=True)]
+        for p in self.policies.values():  # assignments may have changed: recurrent state starts over
+            p.reset()
+
+    def set_walls_policy(self, name: str | None) -> str | None:
+        """The policy of the robots on the automatic default when the scene has walls (None or
+        'none': off, the plain default everywhere); those robots take it at once where the live
+        scene has walls (the episode restarts when it brings or drops the planner). Returns the
+        setting. A name that is missing or cannot run here is kept (the plain default runs in
+        its place, said once); ValueError (nothing changed) when the plain default cannot run."""
+        with self.lock:
+            keys = ("walls_policy", "walls_note", "_walls_told", "auto_spec", "policy_specs", "sim")
+            old = {k: getattr(self, k) for k in keys}
+            self.walls_policy = walls_policy_setting(name)
+            self._walls_told = None  # a new setting: its absence is told again
+            try:
+                self._apply_auto_locked()
+                if self._fit_planner_locked():
+                    self._reset_locked(self.seed)
+                else:
+                    self._act_locked()
+            except (KeyError, ValueError):  # EditError included: no draw with the planner's margins
+                for k, v in old.items():
+                    setattr(self, k, v)
+                raise
+            self._publish()
+            return self.walls_policy
 
     # ---------------------------------------------------------------- installing
     def _install(self, scenario: Scenario) -> None:
@@ -206,7 +304,13 @@ class Sandbox:
         # Policies hold the simulator settings: rebuild them if those they use changed.
         fresh = policy_settings(old_cfg) != policy_settings(self.sim.cfg)
         R = self.sim.R
-        self.policy_specs = [self.policy_specs[i] if i < len(self.policy_specs) else self.default_policy for i in range(R)]
+        # Robots an edit adds get the policy picked for every robot, else the automatic default;
+        # those on the automatic default take the one this scene calls for (walls or not).
+        self.policy_auto = [self.policy_auto[i] if i < len(self.policy_auto) else self.default_policy is None for i in range(R)]
+        auto, checked = self._auto_policy_locked(fresh) if any(self.policy_auto) else (None, False)
+        self.policy_specs = [
+            auto if self.policy_auto[i] else self.policy_specs[i] if i < len(self.policy_specs) else self.default_policy for i in range(R)
+        ]
         if fresh:  # run policies no robot runs are loaded again when chosen again, for these settings
             for spec in [s for s in self.runs if s not in self.policy_specs]:
                 del self.runs[spec]
@@ -214,7 +318,7 @@ class Sandbox:
         # A learned policy must still fit the (maybe new) sensor settings.
         for spec in set(self.policy_specs):
             try:
-                self._policy(spec, fresh=fresh)
+                self._policy(spec, fresh=fresh and not (checked and spec == auto))  # the walls policy: just loaded
             except (KeyError, ValueError) as e:
                 self.notify("warning", f"policy {spec} cannot run here ({e}); using {FALLBACK_POLICY}")
                 self.policy_specs = [FALLBACK_POLICY if s == spec else s for s in self.policy_specs]
@@ -304,7 +408,9 @@ class Sandbox:
             return name
 
     def _set_policy_locked(self, robot: int | None, spec: str) -> str:
-        name, _ = self.catalog.resolve_policy(spec)
+        """``spec`` AUTO_POLICY puts the robot (or every robot) back on the automatic default."""
+        auto = spec == AUTO_POLICY
+        name = self._auto_policy_locked()[0] if auto else self.catalog.resolve_policy(spec)[0]
         if robot is not None and not 0 <= robot < self.sim.R:
             raise IndexError(f"robot {robot}: this scenario has robots 0..{self.sim.R - 1}")
         if is_run_policy(name) and name in self.runs:  # a run chosen again: its newest weights, now
@@ -313,9 +419,11 @@ class Sandbox:
         self._policy(name, fresh=name not in self.policies)  # load (and check) before assigning
         if robot is None:
             self.policy_specs = [name] * self.sim.R
-            self.default_policy = name
+            self.policy_auto = [auto] * self.sim.R
+            self.default_policy = None if auto else name
         else:
             self.policy_specs[robot] = name
+            self.policy_auto[robot] = auto
         for p in self.policies.values():  # assignments changed: recurrent state starts over
             p.reset()
         return name
@@ -651,7 +759,7 @@ class Sandbox:
                 raise
 
     def _swap_locked(self, scenario: Scenario) -> None:
-        keys = ("scenario", "sim", "policy_specs", "layout", "node_kind", "node_index", "selected")
+        keys = ("scenario", "sim", "policy_specs", "policy_auto", "auto_spec", "walls_note", "layout", "node_kind", "node_index", "selected")
         old = {k: getattr(self, k) for k in keys} | {"policies": dict(self.policies), "runs": dict(self.runs)}
         try:
             self._install(scenario)
@@ -764,7 +872,7 @@ class Sandbox:
                     yaw=round(float(st.robot_yaw[0, i]), 4), goal=r(st.robot_goal[0, i]),
                     radius=float(st.robot_radius[0, i]), active=bool(st.robot_active[0, i]),
                     status=STATUS_TEXT[int(self.status[i])], outcome=OUTCOME_NAMES[int(self.status[i])],
-                    policy=self.policy_specs[i], learned=bool(self.learned[i]),
+                    policy=self.policy_specs[i], policy_auto=self.policy_auto[i], learned=bool(self.learned[i]),
                     policy_step=self.runs[self.policy_specs[i]].loaded.step if self.policy_specs[i] in self.runs else None,
                 )
                 for i in range(self.sim.R)
@@ -784,11 +892,12 @@ class Sandbox:
                     for k, w in enumerate(st.walls[0, : self.sim.n_walls]) if (w[:2] != w[2:]).any()  # zero-length rows: padding
                 ],
                 metrics=self.metrics(), waypoints=self.sim.planner is not None, waypoints_requested=self.waypoints,
-                waypoints_policy=self.planner_policy(),
+                waypoints_policy=self.planner_policy(), walls_policy=self.walls_policy, auto_policy=self.auto_spec,
+                walls_note=self.walls_note,
             )  # fmt: skip
 
 
 __all__ = [
-    "RELOAD_MODES", "STATUS_TEXT", "RunVersion", "RunWatch", "Sandbox", "WorldSnapshot", "file_stamp", "load_run_policy",
+    "AUTO_POLICY", "RELOAD_MODES", "has_walls", "walls_policy_setting", "STATUS_TEXT", "RunVersion", "RunWatch", "Sandbox", "WorldSnapshot", "file_stamp", "load_run_policy",
     "policy_settings", "sandbox_scenario", "sandbox_simulator", "with_planner_on",
 ]  # fmt: skip

@@ -32,6 +32,9 @@ class RobotState(HumanState):
     status: str = Field(description="'running', 'arrived', 'timeout' or 'collided (KIND)'.")
     outcome: str = Field(description="The simulator's outcome name ('running', 'success', 'collision_human', ...).")
     policy: str
+    policy_auto: bool = Field(
+        True, description="The robot runs the automatic default (auto_policy: the walls policy where the scene has walls); false once a policy was picked for it."
+    )
     learned: bool = Field(description="The robot's policy exposes attention and keep (a HAMRON checkpoint).")
     policy_step: int | None = Field(
         None, description="For a run:NAME policy: the training step (progress.global_step) its weights come from; null otherwise."
@@ -130,6 +133,11 @@ class WorldState(BaseModel):
     waypoints_policy: str | None = Field(
         None, description="The policy in use trained with global waypoints, which turns them on whatever the toggle says (None: none is)."
     )
+    walls_policy: str | None = Field(
+        None, description="The setting: the automatic default where the scene has walls (a layout, polygons or boxes count); None: off."
+    )
+    auto_policy: str = Field("orca", description="What robots on the automatic default run on this scene.")
+    walls_note: str | None = Field(None, description="Why the walls policy is not used on this scene with walls (missing, or it cannot run here); None otherwise.")
 
 
 class Stepped(WorldState):

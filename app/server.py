@@ -28,7 +28,7 @@ from hamron.workspace import Workspace
 
 from . import editor
 from .auth import WriteGuard
-from .catalog import DEFAULT_SCENARIO, Catalog, ReadOnlyError
+from .catalog import DEFAULT_SCENARIO, DEFAULT_WALLS_POLICY, Catalog, ReadOnlyError
 from .editor import EditError
 from .recorder import BadRecordingName, RecordingConflict, SandboxRecorder
 from .runs import (
@@ -81,7 +81,12 @@ Seed = Annotated[int, Field(ge=0, le=SEED_MAX)]
 
 class PolicyIn(_Body):
     robot: Annotated[int, Field(ge=0)] | Literal["all"] = Field("all", description="A robot index, or 'all'.")
-    policy: str = Field(description="'straight', 'social_force', 'orca', a checkpoint name (GET /api/checkpoints) or 'run:NAME': the latest checkpoint of a training run.")
+    policy: str = Field(
+        description=(
+            "'straight', 'social_force', 'orca', a checkpoint name (GET /api/checkpoints), 'run:NAME': the latest checkpoint of a"
+            " training run, or 'auto': the automatic default (the walls policy where the scene has walls)."
+        )
+    )
 
 
 class StepIn(_Body):
@@ -106,6 +111,14 @@ class SettingsIn(_Body):
             " a change of the planner restarts the episode, paused, with the same seed."
         ),
     )
+    walls_policy: str | None = Field(
+        None, max_length=200,
+        description=(
+            "The policy of the robots on the automatic default where the scene has walls (walls, a procedural layout, polygon or box"
+            " obstacles), or 'none': the plain default everywhere. A name that is missing or cannot run leaves the plain default"
+            " (walls_note in the state says so)."
+        ),
+    )  # fmt: skip
 
 
 class RecordIn(_Body):
@@ -291,9 +304,11 @@ def create_app(
     max_runs: int = 1,
     run_nice: int = DEFAULT_NICE,
     live_viewer: bool = True,
+    walls_policy: str | None = DEFAULT_WALLS_POLICY,
 ) -> FastAPI:
     """The sandbox app. ``scenario``: a name, a JSON file or a Scenario; ``policy``: the policy of
-    every robot (default: the best checkpoint, see :meth:`Catalog.best_checkpoint`);
+    every robot (default: the automatic default: the best checkpoint, see :meth:`Catalog.best_checkpoint`,
+    or ``walls_policy`` where the scene has walls, None: never, see :class:`Sandbox`);
     ``workspace``: the folder of the user's scenarios, checkpoints, runs and recordings (default:
     the current folder), beside the shipped, read-only ones. The viser server
     (``viser_host`` defaults to ``host``) starts in the lifespan, as does the tick thread
@@ -303,7 +318,7 @@ def create_app(
     priority ``run_nice``; with ``live_viewer`` they stream to one local Rerun web viewer, started
     with the first run (recordings opened for review show in it too)."""
     cat = Catalog(workspace)
-    sb = Sandbox(cat.load_scenario(scenario), catalog=cat, policy=policy, seed=seed)
+    sb = Sandbox(cat.load_scenario(scenario), catalog=cat, policy=policy, seed=seed, walls_policy=walls_policy)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -550,7 +565,10 @@ def create_app(
             raise unprocessable(["body", "seed"], str(e)) from None
         return sb.world_state()
 
-    @app.post("/api/sim/settings", summary="Playback speed, looping, selected robot, run policies' reload, global waypoints", responses=errors(400, 422))
+    @app.post(
+        "/api/sim/settings", summary="Playback speed, looping, selected robot, run policies' reload, global waypoints, the walls policy",
+        responses=errors(400, 422),
+    )  # fmt: skip
     def settings(body: SettingsIn) -> WorldState:
         if body.selected is not None:
             try:
@@ -568,6 +586,11 @@ def create_app(
                 sb.set_waypoints(body.waypoints)
             except EditError as e:  # the scenario cannot be drawn with the planner's margins
                 raise unprocessable(["body", "waypoints"], str(e)) from None
+        if body.walls_policy is not None:
+            try:
+                sb.set_walls_policy(body.walls_policy)
+            except (KeyError, ValueError) as e:  # the plain default cannot run, or no draw with the planner
+                raise unprocessable(["body", "walls_policy"], str(e)) from None
         return sb.world_state()
 
     @app.post("/api/policy", summary="Set the policy of one robot or of all", responses=errors(400, 422))

@@ -56,7 +56,7 @@ def test_unreadable_checkpoints_are_listed_with_why(make_client, checkpoint_dir)
     assert {rb["policy"] for rb in c.get("/api/state").json()["robots"]} == {"hamron_tiny"}
     # The GUI: not in the dropdown, and a note says which and why.
     gui = c.app.state.gui
-    assert list(gui.policy.options) == pol["policies"]
+    assert list(gui.policy.options) == ["auto", *pol["policies"]]  # auto: the automatic default
     for name, why in broken.items():
         assert f"**{name}**" in gui.checkpoint_md.content and why in gui.checkpoint_md.content
 
