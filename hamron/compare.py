@@ -12,7 +12,6 @@ collision with their 95% Wilson intervals over the robot-episodes.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -140,7 +139,7 @@ def add_compare_parser(sub) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from hamron.files import atomic_write_text
+    from hamron.files import write_report
 
     if args.episodes < 1:
         print("hamron compare: error: --episodes must be at least 1", file=sys.stderr)
@@ -155,8 +154,5 @@ def cmd_compare(args: argparse.Namespace) -> int:
     result["command"] = command
     text = render_markdown(result, command)
     print(text)
-    for path, body in ((args.out, text), (args.json, json.dumps(result, indent=2, allow_nan=False) + "\n")):
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(path, body)
+    write_report(text, result, args.out, args.json)
     return 0

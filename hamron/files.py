@@ -49,6 +49,19 @@ def atomic_write_text(path: os.PathLike | str, text: str) -> Path:
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
+def write_report(markdown: str, result: dict, out: os.PathLike | str | None, json_path: os.PathLike | str | None) -> None:
+    """A command's report: the markdown to ``out`` and ``result`` as JSON to ``json_path`` (each
+    when given; folders made, files written atomically)."""
+    import json
+
+    for path, body in ((out, markdown), (json_path, None)):
+        if path is None:
+            continue
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, body if body is not None else json.dumps(result, indent=2, allow_nan=False) + "\n")
+
+
 def temporary_prefix(path: Path) -> str:
     """How the temporary files of :func:`atomic_write` for ``path`` begin (``.NAME.``)."""
     return f".{Path(path).name}."

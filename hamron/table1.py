@@ -17,7 +17,6 @@ Evaluations run in worker processes (``--jobs``), one per (checkpoint, setting),
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -239,7 +238,7 @@ def add_table1_parser(sub) -> None:
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
-    from hamron.files import atomic_write_text
+    from hamron.files import write_report
 
     if args.episodes < 1:
         print("hamron table1: error: --episodes must be at least 1", file=sys.stderr)
@@ -254,10 +253,6 @@ def cmd_table1(args: argparse.Namespace) -> int:
     result["command"] = command
     text = render_markdown(result, command)
     print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(args.out, text)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(args.json, json.dumps(result, indent=2, allow_nan=False) + "\n")
+    write_report(text, result, args.out, args.json)
     print(f"wrote {args.out}" + (f" and {args.json}" if args.json else "") + f" ({result['evaluation_wall_time_s']:.0f} s of evaluation)")
     return 0

@@ -20,13 +20,19 @@ def norm(x, y):
     return math.sqrt(x * x + y * y)
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def closest_param(px, py, ax, ay, ux, uy):
+    """t in [0, 1] of the point a + t u of the segment from a along u closest to (px, py)."""
+    L = ux * ux + uy * uy
+    t = 0.0 if L <= 0.0 else ((px - ax) * ux + (py - ay) * uy) / L
+    return min(1.0, max(0.0, t))
+
+
 @nb.njit(cache=True)
 def point_segment_distance(px, py, ax, ay, bx, by):
     """Distance (m) from the point (px, py) to the segment (ax, ay)-(bx, by)."""
     ux, uy = bx - ax, by - ay
-    L = ux * ux + uy * uy
-    t = 0.0 if L <= 0.0 else ((px - ax) * ux + (py - ay) * uy) / L
-    t = min(1.0, max(0.0, t))
+    t = closest_param(px, py, ax, ay, ux, uy)
     dx, dy = px - ax - t * ux, py - ay - t * uy
     return math.sqrt(dx * dx + dy * dy)
 

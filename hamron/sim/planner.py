@@ -39,6 +39,7 @@ import shapely
 from numba import njit
 from scipy import ndimage
 
+from hamron.sim.geometry import closest_param
 from hamron.sim.shapes import StaticMap
 
 __all__ = ["MAX_PATH_POINTS", "Plans", "blocked_grid", "follow_paths", "path_length", "plan_path"]
@@ -188,6 +189,16 @@ def path_length(pts: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(pts, axis=0), axis=-1).sum())
 
 
+@njit(cache=True, inline="always")
+def _leg(path, e, r, q):
+    """Leg q of robot r's path in env e: its start, its direction vector and its length."""
+    ax = path[e, r, q, 0]
+    ay = path[e, r, q, 1]
+    ux = path[e, r, q + 1, 0] - ax
+    uy = path[e, r, q + 1, 1] - ay
+    return ax, ay, ux, uy, math.sqrt(ux * ux + uy * uy)
+
+
 @njit(cache=True)
 def follow_paths(path, count, pos, active, lookahead, progress, remaining, waypoint, deviation):
     """Closest point, remaining length and waypoint of every active robot (module docstring).
@@ -211,15 +222,10 @@ def follow_paths(path, count, pos, active, lookahead, progress, remaining, waypo
             s0 = 0.0
             total = 0.0
             for q in range(k - 1):
-                ax = path[e, r, q, 0]
-                ay = path[e, r, q, 1]
-                ux = path[e, r, q + 1, 0] - ax
-                uy = path[e, r, q + 1, 1] - ay
-                seg = math.sqrt(ux * ux + uy * uy)
+                ax, ay, ux, uy, seg = _leg(path, e, r, q)
                 s1 = s0 + seg
                 if s1 >= lo and s0 <= hi:
-                    t = ((px - ax) * ux + (py - ay) * uy) / (seg * seg) if seg > 0.0 else 0.0
-                    t = min(max(t, 0.0), 1.0)
+                    t = closest_param(px, py, ax, ay, ux, uy)
                     dx = px - (ax + t * ux)
                     dy = py - (ay + t * uy)
                     d2 = dx * dx + dy * dy
@@ -241,11 +247,7 @@ def follow_paths(path, count, pos, active, lookahead, progress, remaining, waypo
             wy = path[e, r, k - 1, 1]
             s0 = 0.0
             for q in range(k - 1):
-                ax = path[e, r, q, 0]
-                ay = path[e, r, q, 1]
-                ux = path[e, r, q + 1, 0] - ax
-                uy = path[e, r, q + 1, 1] - ay
-                seg = math.sqrt(ux * ux + uy * uy)
+                ax, ay, ux, uy, seg = _leg(path, e, r, q)
                 if s0 + seg >= target and seg > 0.0:
                     f = (target - s0) / seg
                     wx = ax + f * ux

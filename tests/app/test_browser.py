@@ -65,6 +65,22 @@ def project(camera, point) -> tuple[float, float]:
     return camera.image_width / 2 + f * pc[0] / pc[2], camera.image_height / 2 + f * pc[1] / pc[2]
 
 
+def open_and_project(ctx, api: httpx.Client, viser_server, points) -> tuple[object, list[tuple[int, int]]]:
+    """Open the scene in ``ctx`` and wait for its viser client; the page and the page pixel
+    (x, y) where each world point (x, y, z) shows through that client's camera."""
+    page = open_scene(ctx, api.get("/api/info").json()["viser_url"])
+    client = wait_for(lambda: next(iter(viser_server.get_clients().values()), None), 30, "the viser client")
+    wait_for(lambda: client.camera.image_width > 0, 30, "the client's camera")
+    box = page.locator("canvas").nth(1).bounding_box()
+    assert box is not None and box["width"] > 100
+    cam = client.camera
+    pixels = []
+    for point in points:
+        u, v = project(cam, point)
+        pixels.append((round(box["x"] + u * box["width"] / cam.image_width), round(box["y"] + v * box["height"] / cam.image_height)))
+    return page, pixels
+
+
 def clear_spot(state: dict, radius: float) -> tuple[float, float]:
     """A point in the lower right quarter of the arena (away from the notifications, top left),
     clear of every body and goal."""
@@ -295,15 +311,7 @@ def test_browser_draws_the_office_polygons(office_server):
     with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
         ctx = launch_chromium(pw, profile, 1280, 800)
         try:
-            page = open_scene(ctx, api.get("/api/info").json()["viser_url"])
-            client = wait_for(lambda: next(iter(viser_server.get_clients().values()), None), 30, "the viser client")
-            wait_for(lambda: client.camera.image_width > 0, 30, "the client's camera")
-            box = page.locator("canvas").nth(1).bounding_box()
-            assert box is not None and box["width"] > 100
-            pixels = []
-            for p in inside:
-                u, v = project(client.camera, (p.x, p.y, OBSTACLE_HEIGHT))
-                pixels.append((round(box["x"] + u * box["width"] / client.camera.image_width), round(box["y"] + v * box["height"] / client.camera.image_height)))
+            page, pixels = open_and_project(ctx, api, viser_server, [(p.x, p.y, OBSTACLE_HEIGHT) for p in inside])
 
             def colours(name: str) -> np.ndarray:
                 time.sleep(3.0)  # SwiftShader draws a changed scene within a second or two
@@ -369,15 +377,7 @@ def test_browser_draws_the_planned_paths_on_doorway(doorway_server):
     with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
         ctx = launch_chromium(pw, profile, 1280, 800)
         try:
-            page = open_scene(ctx, api.get("/api/info").json()["viser_url"])
-            client = wait_for(lambda: next(iter(viser_server.get_clients().values()), None), 30, "the viser client")
-            wait_for(lambda: client.camera.image_width > 0, 30, "the client's camera")
-            box = page.locator("canvas").nth(1).bounding_box()
-            assert box is not None and box["width"] > 100
-            pixels = []
-            for q in probes:
-                u, v = project(client.camera, (q[0], q[1], Z_PATH))
-                pixels.append((round(box["x"] + u * box["width"] / client.camera.image_width), round(box["y"] + v * box["height"] / client.camera.image_height)))
+            page, pixels = open_and_project(ctx, api, viser_server, [(q[0], q[1], Z_PATH) for q in probes])
 
             def tinted(name: str) -> np.ndarray:
                 """Whether the 5 x 5 pixels around each probe (the line is 3 px wide) hold one of
