@@ -193,13 +193,15 @@ def train_args(cfg: TrainConfig, where: str = "", note: str = "") -> list[str]:
     args: list[str] = []
     for name, field in TrainConfig.model_fields.items():
         value = getattr(cfg, name)
+        if name == "scenario" and cfg.scenario_mix is not None:
+            continue  # the mixture replaces it (hamron train refuses both)
         if value is None:
             if field.default is not None:
                 raise SweepSpecError(
                     f"{where}.{name}: null cannot be given to hamron train (its default is {field.default!r}); give a value{note}"
                 )
             continue
-        if not isinstance(value, bool | int | float | str):
+        if not isinstance(value, bool | int | float | str | dict):
             raise SweepSpecError(f"{where}.{name}: {value!r} cannot be given to hamron train as an option{note}")
         args += option_text(name, value).split(" ", 1)
     return args

@@ -64,6 +64,16 @@ def test_spec_expands_configurations_and_seeds_into_run_folders():
     )
 
 
+def test_a_mixture_configuration_becomes_the_scenario_mix_option():
+    mix = {"paper_default": 0.5, "corridor": 0.25, "procedural": 0.25}
+    (run,) = SweepSpec.model_validate(SPEC | {"configs": {"g": {"scenario_mix": mix, "waypoints": True}}, "seeds": [3]}).runs("out")
+    args = run.train_args(resume=False)
+    assert "--scenario" not in args  # the mixture replaces it
+    assert args[args.index("--scenario-mix") + 1] == "paper_default=0.5,corridor=0.25,procedural=0.25"
+    parsed = build_parser().parse_args(["train", *args])
+    assert parsed.scenario_mix == mix and parsed.waypoints is True and parsed.scenario is None
+
+
 def test_a_grid_is_crossed_with_the_configurations_and_named_from_its_values():
     spec = SweepSpec.model_validate(
         {
