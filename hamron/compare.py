@@ -63,6 +63,7 @@ def evaluate_pair(policy_spec: str, scenario_spec: str, robots: int | None, epis
         "scenario": scenario_name,
         "seed": eval_seed,
         "waypoints": sc.sim.planner.enabled,
+        "trained_with_waypoints": policy.planner is not None,
         "robot_episodes": summary["success"].n,
         "wall_time_s": round(time.perf_counter() - t0, 2),
         "figures": {
@@ -111,7 +112,8 @@ def render_markdown(result: dict[str, Any], command: str = "") -> str:
         lines += [f"Made by `{command}`.", ""]
     lines += [
         f"Success / collision [95% Wilson intervals over the robot-episodes], {result['episodes']} episodes per scenario;"
-        " evaluation seed in the column heading. `+waypoints`: run with the global planner on; a policy trained with it always is.",
+        " evaluation seed in the column heading. `+waypoints`: run with the global planner on; a policy trained with it always is,"
+        " and a scenario file may turn it on for every policy (`procedural` does).",
         "",
     ]
     heads = [f"{s.partition('@')[0]} (seed {parse_scenario(s, result['seed'])[1]})" for s in result["scenarios"]]
@@ -119,8 +121,8 @@ def render_markdown(result: dict[str, Any], command: str = "") -> str:
     lines.append("|---|" + "---|" * len(heads))
     for p in result["policies"]:
         row = result["cells"][p]
-        planned = any(row[s]["waypoints"] for s in result["scenarios"]) and not p.endswith(SUFFIX)
-        label = f"{p} (waypoints)" if planned else p
+        trained = any(row[s].get("trained_with_waypoints") for s in result["scenarios"])
+        label = f"{p} (trained with waypoints)" if trained else p
         lines.append(f"| {label} | " + " | ".join(_cell(row[s]["figures"]) for s in result["scenarios"]) + " |")
     return "\n".join(lines) + "\n"
 
