@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from hamron import shipped
+
 REPO = Path(__file__).resolve().parents[1]
 IGNORE = shutil.ignore_patterns(".git", "runs", "build", "dist", "recordings", "test-artifacts", "__pycache__", "*.egg-info", ".*cache")
 
@@ -121,7 +123,7 @@ def test_installed_sandbox_serves_its_landing_page_and_shipped_checkpoint(instal
     out = json.loads(line)
     assert out["module"].startswith(str(installed))
     assert out["page"] == 200 and out["html"]  # static/index.html, from the package data
-    assert out["checkpoints"] == {"hamron_paper_default_3r": True}
+    assert out["checkpoints"] == dict.fromkeys(shipped.checkpoint_names(), True)  # every shipped one, from the package data
     assert out["policies"] == ["hamron_paper_default_3r"] and out["t"] == 3
     # What the user saves goes to the workspace (the working directory), never into the package.
     assert out["saved"] == 201 and out["saved_path"] == str(tmp_path / "scenarios/my_door.json")

@@ -322,6 +322,7 @@ class Trainer:
         self.update = 0
         self.recorder = recorder
         self.stop_requested = False
+        self.signalled = False  # SIGINT or SIGTERM seen, not yet acted on (Trainer.train)
         # Carried across rollouts (and saved in checkpoints):
         self.obs = self.env.reset()
         if cfg.stagger_episodes:
@@ -500,7 +501,9 @@ class Trainer:
         previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
         def request_stop(signum, frame):
-            self.stop_requested = True
+            # Taken up at the next save decision (run_update), never between that decision and
+            # the loop's test: a stop there would leave without the checkpoint.
+            self.signalled = True
 
         for s in previous:
             signal.signal(s, request_stop)
@@ -584,6 +587,7 @@ class Trainer:
         self.time_update += t2 - t1
         self.wall_time += t2 - t0
         stats["charts/SPS"] = self.batch_steps / (t2 - t0)
+        self.stop_requested = self.stop_requested or self.signalled
         save = save or self.stop_requested or self.update % cfg.checkpoint_every == 0 or self.update == self.num_updates
         if c is not None:
             self.stop_requested, save = c.agree(self.stop_requested, save)
