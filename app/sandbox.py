@@ -59,6 +59,7 @@ from hamron.policy.checkpoint import CheckpointError
 from hamron.policy.learned import LearnedPolicy
 from hamron.policy.registry import load_policy
 from hamron.sim.config import PlannerConfig, SimConfig
+from hamron.sim.layouts import in_use
 from hamron.sim.metrics import COLLISIONS, EpisodeLog, intrusion_percent, outcome_counts
 from hamron.sim.observation import Observation, node_trajectory
 from hamron.sim.scenario import Scenario
@@ -865,6 +866,7 @@ class Sandbox:
         """The live world (``GET /api/state``)."""
         with self.lock:
             st, sc = self.state, self.scenario
+            walls = st.walls[0, : self.sim.n_walls]  # a layout's spare rows are left out below
             r = lambda a: tuple(np.round(np.asarray(a, dtype=float), 4).tolist())  # noqa: E731
             robots = [
                 RobotState(
@@ -889,7 +891,7 @@ class Sandbox:
                 obstacles=[ObstacleState(index=k, position=r(o[:2]), radius=round(float(o[2]), 4)) for k, o in enumerate(st.obstacles[0])],
                 walls=[
                     WallState(index=k, start=r(w[:2]), end=r(w[2:]), border=k < 4)
-                    for k, w in enumerate(st.walls[0, : self.sim.n_walls]) if (w[:2] != w[2:]).any()  # zero-length rows: padding
+                    for k, (w, used) in enumerate(zip(walls, in_use(walls), strict=True)) if used
                 ],
                 metrics=self.metrics(), waypoints=self.sim.planner is not None, waypoints_requested=self.waypoints,
                 waypoints_policy=self.planner_policy(), walls_policy=self.walls_policy, auto_policy=self.auto_spec,

@@ -23,6 +23,7 @@ import rerun as rr
 
 from hamron import palette
 from hamron.sim.detection import node_positions
+from hamron.sim.layouts import in_use
 from hamron.sim.lidar import lidar_points
 from hamron.sim.observation import node_trajectory
 
@@ -222,7 +223,7 @@ def _edge_style(weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def static_archetypes(frame: WorldFrame) -> dict[str, object]:
     """Entity name -> archetype of what stays put for a whole episode (log them ``static``).
     Zero-length wall rows (a procedural layout's unused ones, far outside the arena) are left out."""
-    walls = frame.walls[(frame.walls[:, :2] != frame.walls[:, 2:]).any(1)]
+    walls = frame.walls[in_use(frame.walls)]
     return {
         "walls": rr.LineStrips2D(_strips(walls.reshape(-1, 2, 2)), radii=WALL_RADIUS, colors=_rgba(palette.WALL), draw_order=10.0),
         "obstacles": rr.Points2D(

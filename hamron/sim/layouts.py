@@ -24,11 +24,17 @@ import math
 
 import numpy as np
 
-__all__ = ["KINDS", "UNUSED", "draw_layout", "rows_needed"]
+__all__ = ["KINDS", "UNUSED", "draw_layout", "in_use", "rows_needed"]
 
 KINDS = ("corridor", "doorway", "rooms", "segments")
 UNUSED = 1.0e6  # coordinate of the rows a layout leaves unused (m)
 _DOOR_END = 0.5  # wall kept at each end of an arm with a door (m)
+
+
+def in_use(walls: np.ndarray) -> np.ndarray:
+    """``[...]`` bool of wall rows ``[..., 4]``: False for a layout's spare (zero-length) rows."""
+    walls = np.asarray(walls)
+    return (walls[..., :2] != walls[..., 2:]).any(-1)
 
 
 def rows_needed(kind: str, segment_count_max: int) -> int:

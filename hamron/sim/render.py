@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from hamron import palette
+from hamron.sim.layouts import in_use
 from hamron.sim.lidar import lidar_points
 from hamron.sim.scenario import Scenario
 from hamron.sim.simulator import Simulator
@@ -50,9 +51,9 @@ def _draw_reset(ax, sim: Simulator, name: str, seed: int, lidar: bool) -> None:
     ax.set_ylim(-half - 0.3, half + 0.3)
     ax.set_aspect("equal")
     ax.set_title(f"{name}  (seed {seed})")
-    for w in st.walls[0, : sim.n_walls]:
-        if w[0] != w[2] or w[1] != w[3]:  # a procedural layout's spare rows are zero-length
-            ax.plot([w[0], w[2]], [w[1], w[3]], color=WALL, lw=2)
+    walls = st.walls[0, : sim.n_walls]
+    for w in walls[in_use(walls)]:
+        ax.plot([w[0], w[2]], [w[1], w[3]], color=WALL, lw=2)
     for o in st.obstacles[0]:
         ax.add_patch(Circle(o[:2], o[2], color=OBSTACLE))
     for v in sim.polygons(st, 0):  # fixed polygons and boxes, then the random boxes as drawn

@@ -31,7 +31,7 @@ from hamron.sim.detection import (
     robot_node_index,
 )
 from hamron.sim.dynamics import AdvanceParams, AdvanceState, Motion, Outcomes, advance, intrinsic_state, robot_velocity
-from hamron.sim.layouts import UNUSED, draw_layout, rows_needed
+from hamron.sim.layouts import UNUSED, draw_layout, in_use, rows_needed
 from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
 from hamron.sim.observation import STATE_DIM, Observation, S, lidar_angles, node_dim
 from hamron.sim.planner import MAX_PATH_POINTS, Plans, blocked_grid, follow_paths, grid_size, plan_path
@@ -384,7 +384,7 @@ class Simulator:
         """Environment ``env``'s static world as shapely geometry: walls, circles as drawn and
         every polygon (``Scenario.static_map`` is the scenario's fixed part alone)."""
         walls = state.walls[env, : self.n_walls]
-        walls = walls[(walls[:, :2] != walls[:, 2:]).any(1)]  # a layout's spare rows are zero-length
+        walls = walls[in_use(walls)]
         return StaticMap.from_arrays(self.half, walls, state.obstacles[env], self.polygons(state, env))
 
     @staticmethod
