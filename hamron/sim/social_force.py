@@ -31,8 +31,11 @@ uses). For every active human a, in environment e:
   point; polygon: distance to the closest point of its boundary, negative inside), force
   ``-grad U = (U0 / R) exp(-d / R) n`` along the away direction n (for a polygon, from the
   closest point outwards). A polygon pushes once, from its closest point, as a wall does; its
-  edges are not summed one by one (which would double the push near a corner). A centre exactly
-  at a circle's centre or on a segment gets no force from it.
+  edges are not summed one by one (which would double the push near a corner). A polygon whose
+  bounding box lies over ``POLYGON_REACH * R`` (4 m) from a human does not push it: that push
+  would be under (U0 / R) exp(-20), 1e-7 m/s^2, and skipping it keeps the boxes cheap
+  (``docs/performance.md``). A centre exactly at a circle's centre or on a segment gets no
+  force from it.
 - Speed cap: ``max_speed_factor * pref_speed`` (1.3 in `socialforce`), so a human with
   ``pref_speed = 0`` (a standing human) never moves, pushed or not; it still repels others.
 
@@ -140,6 +143,7 @@ _MIN_IN_SQRT = 1e-8  # clamp of (|r|+|r-s|)^2 - |s|^2, as in `socialforce` (m^2)
 _EXP_MIN = -80.0  # exp_neg(x) returns exp(-80) ~ 2e-35 below this
 _LANES = 4  # scratch rows are padded to a multiple of the SIMD width (AVX2: 4 doubles)
 _FAR = 1.0e6  # position of padding entries (m): far from everything, finite
+POLYGON_REACH = 20.0  # in units of R: a polygon farther from a human exerts no push (module doc)
 
 # fastmath without 'nnan'/'ninf' (the kernel never makes NaN or inf, but must not be allowed to
 # assume so) and without 'reassoc': with it LLVM vectorised the sums differently in a cached and
@@ -287,6 +291,25 @@ def env_social_force(e, crowd, surroundings, params, dt, out_vel):
     kx = oc[3]
     ky = oc[4]
 
+    # Per polygon its bounding box (rows: x min, x max, y min, y max; the edges' start points are
+    # its vertices), per polygon edge 1 / |edge|^2.
+    pb = np.empty((4, G))  # [4, G]
+    inv_len2 = np.empty(segments.shape[1] - W)  # [S - W]
+    for g in range(G):
+        pb[0, g] = pb[2, g] = math.inf
+        pb[1, g] = pb[3, g] = -math.inf
+        for k in range(polygons[g], polygons[g + 1]):
+            x1 = segments[e, k, 0]
+            y1 = segments[e, k, 1]
+            pb[0, g] = min(pb[0, g], x1)
+            pb[1, g] = max(pb[1, g], x1)
+            pb[2, g] = min(pb[2, g], y1)
+            pb[3, g] = max(pb[3, g], y1)
+            ux = segments[e, k, 2] - x1
+            uy = segments[e, k, 3] - y1
+            inv_len2[k - W] = 1.0 / max(ux * ux + uy * uy, 1e-300)
+    reach2 = (POLYGON_REACH * rr) ** 2
+
     inv_tau = 1.0 / tau
     inv_sigma = 1.0 / sigma
     inv_r = 1.0 / rr
@@ -371,8 +394,14 @@ def env_social_force(e, crowd, surroundings, params, dt, out_vel):
             mag = mag if (d >= _EPS and l2 > 0.0) else 0.0
             ox += mag * dx
             oy += mag * dy
-        # Polygons: the same with the closest point of the boundary, pushing outwards.
+        # Polygons: the same with the closest point of the boundary, pushing outwards; none
+        # from a polygon whose bounding box is over POLYGON_REACH * R away.
         for g in range(G):
+            bx_ = max(pb[0, g] - px, px - pb[1, g], 0.0)
+            by_ = max(pb[2, g] - py, py - pb[3, g], 0.0)
+            if bx_ * bx_ + by_ * by_ > reach2:
+                continue
+            in_box = bx_ == 0.0 and by_ == 0.0  # outside its bounding box a point is outside the polygon
             best = math.inf
             nx = 0.0
             ny = 0.0
@@ -382,11 +411,11 @@ def env_social_force(e, crowd, surroundings, params, dt, out_vel):
                 y1 = segments[e, k, 1]
                 x2 = segments[e, k, 2]
                 y2 = segments[e, k, 3]
-                if (y1 > py) != (y2 > py) and px < x1 + (py - y1) * (x2 - x1) / (y2 - y1):
+                if in_box and (y1 > py) != (y2 > py) and px < x1 + (py - y1) * (x2 - x1) / (y2 - y1):
                     inside = not inside  # crossing number
                 ux = x2 - x1
                 uy = y2 - y1
-                t = ((px - x1) * ux + (py - y1) * uy) / max(ux * ux + uy * uy, 1e-300)
+                t = ((px - x1) * ux + (py - y1) * uy) * inv_len2[k - W]
                 t = min(max(t, 0.0), 1.0)
                 dx = px - (x1 + t * ux)
                 dy = py - (y1 + t * uy)

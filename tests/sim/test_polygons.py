@@ -12,6 +12,7 @@ import shapely
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from hamron.sim import social_force
 from hamron.sim.env import VectorEnv
 from hamron.sim.occupancy import occupancy_grid
 from hamron.sim.scenario import Scenario, ScenarioError, load_scenario, parse_scenario, save_scenario
@@ -378,6 +379,23 @@ def test_the_social_force_pushes_a_human_away_from_a_box_s_nearest_point():
     # Inside (pushed in by something else): towards the nearest face, harder than outside.
     v, _ = push([box], [], (0.9, 0.2))
     assert v[0] > 0 and abs(v[1]) < 1e-12 and v[0] > expect
+
+
+def test_a_polygon_beyond_its_reach_does_not_push_and_one_within_does():
+    """POLYGON_REACH * R (4 m with the defaults) from its bounding box a polygon stops pushing:
+    just inside, the push is exp(-d / R) as always; just outside, none at all."""
+    box = box_vertices((0.0, 0.0), (2.0, 2.0), 0.0)  # bounding box = the box
+    reach = social_force.POLYGON_REACH * push([], [], (0.0, 0.0))[1].r
+    for d, pushed in ((reach - 0.01, True), (reach + 0.01, False)):
+        v, prm = push([box], [], (1.0 + d, 0.3))
+        expect = 0.25 * prm.u0 / prm.r * math.exp(-d / prm.r) if pushed else 0.0
+        np.testing.assert_allclose(v, [expect, 0.0], rtol=1e-12, atol=1e-20)
+    # A rotated box: its bounding box, not the box, is what is measured.
+    diamond = box_vertices((0.0, 0.0), (2.0, 2.0), math.pi / 4)  # corners at +-sqrt(2) on the axes
+    v, prm = push([diamond], [], (reach + 0.5, reach + 0.5))  # 0.5 m + reach from the corner region
+    assert np.all(v == 0.0)
+    v, _ = push([diamond], [], (math.sqrt(2) + reach - 0.01, 0.0))  # in reach of the right corner
+    np.testing.assert_allclose(v, [0.25 * prm.u0 / prm.r * math.exp(-(reach - 0.01) / prm.r), 0.0], rtol=1e-9)
 
 
 def test_humans_walk_around_a_box_not_through_it():
