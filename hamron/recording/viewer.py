@@ -29,6 +29,7 @@ from hamron.ports import LOOPBACK, free_port, listening, port_free
 
 GRPC_SCHEMES = {"rerun": 443, "rerun+http": 80, "rerun+https": 443}  # scheme -> default port
 SERVER_START_S = 20.0  # s to wait for the web viewer server to listen
+START_ATTEMPTS = 3  # starts of the server on ports picked here before giving up
 
 
 def rerun_cli() -> Path:
@@ -83,12 +84,26 @@ def stop_process(proc: subprocess.Popen) -> None:
 
 class WebViewer:
     """The native binary serving the web viewer and its gRPC proxy on 127.0.0.1 (see the module
-    docstring). ``web_port``, ``grpc_port``: 0 picks free ones; a busy one raises RuntimeError,
-    as does a server that does not start."""
+    docstring). ``web_port``, ``grpc_port``: 0 picks free ones (tried up to ``START_ATTEMPTS``
+    times); a busy one given raises RuntimeError, as does a server that does not start."""
 
     def __init__(self, web_port: int = 0, grpc_port: int = 0):
-        web_port = web_port or free_port()
-        grpc_port = grpc_port or free_port()
+        # Ports picked here were free a moment ago; another process may take one before the
+        # server binds it, so a failed start on picked ports is tried again on fresh ones.
+        attempts = START_ATTEMPTS if not (web_port and grpc_port) else 1
+        for attempt in range(attempts):
+            web = web_port or free_port()
+            grpc = grpc_port or free_port()
+            while grpc == web and not grpc_port:
+                grpc = free_port()
+            try:
+                self._start(web, grpc)
+                return
+            except RuntimeError:
+                if attempt == attempts - 1:
+                    raise
+
+    def _start(self, web_port: int, grpc_port: int) -> None:
         for p in (web_port, grpc_port):
             if not port_free(p):
                 raise RuntimeError(f"port {p} on {LOOPBACK} is in use: pick other web_port/grpc_port (0 = any free)")

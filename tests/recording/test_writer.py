@@ -285,5 +285,31 @@ def test_serve_web_starts_and_stops_native_viewer(tmp_path, capsys):
     assert read_scalars(path) == {"charts/x": [(0, 1.0)]}
 
 
+def test_the_web_viewer_retries_on_fresh_ports_when_a_picked_one_is_taken(monkeypatch):
+    """A port picked free may be taken before the server binds it: the start is tried again on
+    new ones. A port the caller names is not replaced."""
+    import socket
+
+    from hamron.recording import viewer as viewer_mod
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    busy = taken.getsockname()[1]
+    picks = iter([busy, free_port(), free_port(), free_port()])  # the first pick is already taken
+    monkeypatch.setattr(viewer_mod, "free_port", lambda: next(picks))
+    try:
+        v = viewer_mod.WebViewer()
+        try:
+            assert v.running and v.web_port != busy and v.grpc_port not in (busy, v.web_port)
+            assert listening("127.0.0.1", v.web_port) and listening("127.0.0.1", v.grpc_port)
+        finally:
+            v.stop()
+        with pytest.raises(RuntimeError, match=f"port {busy} .* is in use"):
+            viewer_mod.WebViewer(web_port=busy, grpc_port=free_port())
+    finally:
+        taken.close()
+
+
 def test_rerun_version_pinned():
     assert rr.__version__.startswith("0.41.")
