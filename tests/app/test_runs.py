@@ -65,6 +65,8 @@ def tail(client, name: str) -> str:
 
 def test_a_run_goes_from_running_to_finished_and_a_second_start_is_refused(runs_client, workspace):
     c = runs_client(live_viewer=True)
+    said: list[tuple[str, str]] = []  # what the sandbox told the user (why a live viewer did not start)
+    c.app.state.sandbox.on_message(lambda level, text: said.append((level, text)))
     r = c.post("/api/runs", json={"name": "first", "steps": 4 * UPDATE, **TINY})
     assert r.status_code == 201, r.text
     assert r.json()["status"] == "running" and r.json()["launched_by_sandbox"]
@@ -90,6 +92,7 @@ def test_a_run_goes_from_running_to_finished_and_a_second_start_is_refused(runs_
     assert record["pid"] == done["pid"] and "--nice" in record["command"]
     # It streamed to the sandbox's live Rerun viewer (loopback), which the entry links to.
     viewer = c.app.state.viewers.live()
+    assert "--rerun-connect" in record["command"], said
     assert record["command"][record["command"].index("--rerun-connect") + 1] == viewer.grpc_url
     assert done["viewer_url"] == viewer.web_url and viewer.web_url.startswith("http://127.0.0.1:")
     assert [e["name"] for e in c.get("/api/runs").json()] == ["first"]
