@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import textwrap
@@ -18,6 +19,7 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from hamron.ports import free_port, listening
+from hamron.recording import viewer as viewer_mod
 from hamron.recording.reader import entity_paths, read_scalars, recording_id_of, summarize_recording
 from hamron.recording.viewer import rerun_cli, stop_process
 from hamron.recording.world import WorldFrame
@@ -288,10 +290,6 @@ def test_serve_web_starts_and_stops_native_viewer(tmp_path, capsys):
 def test_the_web_viewer_retries_on_fresh_ports_when_a_picked_one_is_taken(monkeypatch):
     """A port picked free may be taken before the server binds it: the start is tried again on
     new ones. A port the caller names is not replaced."""
-    import socket
-
-    from hamron.recording import viewer as viewer_mod
-
     taken = socket.socket()
     taken.bind(("127.0.0.1", 0))
     taken.listen()

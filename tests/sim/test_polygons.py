@@ -385,7 +385,7 @@ def test_a_polygon_beyond_its_reach_does_not_push_and_one_within_does():
     """POLYGON_REACH * R (4 m with the defaults) from its bounding box a polygon stops pushing:
     just inside, the push is exp(-d / R) as always; just outside, none at all."""
     box = box_vertices((0.0, 0.0), (2.0, 2.0), 0.0)  # bounding box = the box
-    reach = social_force.POLYGON_REACH * push([], [], (0.0, 0.0))[1].r
+    reach = social_force.POLYGON_REACH * load_scenario("paper_default").sim.human.social_force.r
     for d, pushed in ((reach - 0.01, True), (reach + 0.01, False)):
         v, prm = push([box], [], (1.0 + d, 0.3))
         expect = 0.25 * prm.u0 / prm.r * math.exp(-d / prm.r) if pushed else 0.0
