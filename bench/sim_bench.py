@@ -2,7 +2,7 @@
 
 Prints, for E in {1, 16, 256} environments, environment steps/s and robot-steps/s with random
 actions (auto-resets and respawns included), the time of one LiDAR scan and of one social-force
-update, and the global planner's cost per reset. With ``--boxes N`` every figure is also taken on paper_default with N random boxes added
+update, and the global planner's cost per environment reset (one alone, and 16 planned in one batch). With ``--boxes N`` every figure is also taken on paper_default with N random boxes added
 (``obstacles.random_boxes``), in the same process, printed beside the plain one; ``--repeats K``
 alternates the two K times and keeps each one's best (for a busy machine). Compilation is done
 before timing. Run: ``python bench/sim_bench.py [--seconds S] [--boxes 5] [--repeats 3]``;
@@ -88,28 +88,37 @@ def bench_social_force(num_envs: int, repeats: int, boxes: int = 0) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
-def bench_planning(name: str, repeats: int = 30) -> tuple[float, float, float]:
-    """Seconds of one environment reset of ``name`` with the global planner on and off (the
-    planning grid and 3 robots' paths are the difference), and of one path alone."""
-    from hamron.sim.planner import plan_path
+def bench_planning(name: str, num_envs: int, repeats: int = 30) -> tuple[float, float]:
+    """Seconds per environment of a reset of ``num_envs`` environments of ``name`` at once, with
+    the global planner on and off (the planning grids, planned in one batch, and 3 robots'
+    paths each are the difference)."""
     from hamron.sim.simulator import Simulator
 
     sc = load_scenario(name)
     times = []
     for enabled in (True, False):
-        sim = Simulator(sc.with_planner(sc.sim.planner.model_copy(update={"enabled": enabled})), 1)
+        sim = Simulator(sc.with_planner(sc.sim.planner.model_copy(update={"enabled": enabled})), num_envs)
         rng = np.random.default_rng(0)
         sim.reset(rng)  # compilation
         t0 = time.perf_counter()
-        for _ in range(repeats):
-            st, _ = sim.reset(rng)
-        times.append((time.perf_counter() - t0) / repeats)
+        for _ in range(max(1, repeats // num_envs)):
+            sim.reset(rng)
+        times.append((time.perf_counter() - t0) / max(1, repeats // num_envs) / num_envs)
+    return times[0], times[1]
+
+
+def bench_paths(name: str, repeats: int = 30) -> float:
+    """Seconds of one robot's path on a reset's planning grid of ``name``."""
+    from hamron.sim.planner import plan_path
+    from hamron.sim.simulator import Simulator
+
+    sc = load_scenario(name)
     sim = Simulator(sc.with_planner(sc.sim.planner.model_copy(update={"enabled": True})), 1)
     st, _ = sim.reset(np.random.default_rng(0))
     t0 = time.perf_counter()
     for k in range(repeats):
         plan_path(st.plans.grid[0], st.robot_pos[0, k % sim.R], st.robot_goal[0, k % sim.R], sim.half, sc.sim.planner.resolution)
-    return times[0], times[1], (time.perf_counter() - t0) / repeats
+    return (time.perf_counter() - t0) / repeats
 
 
 def main() -> None:
@@ -153,9 +162,12 @@ def main() -> None:
     print(f"one social-force update (15 humans, call included){head}: E=1 {row(sf1, '.1f')} us;"
           f" E=256 {row(sf256, '.2f')} us per environment")
     for name in ("doorway", "procedural"):
-        on, off, path = bench_planning(name)
-        print(f"global planner on {name}: one reset {on * 1e3:.2f} ms with it, {off * 1e3:.2f} ms without"
-              f" (planning {1e3 * (on - off):.2f} ms: the grid and 3 paths); one path {path * 1e3:.3f} ms")
+        cells = []
+        for e in (1, 16):
+            on, off = bench_planning(name, e, repeats=32 if e == 1 else 160)
+            cells.append(f"{e} at once: {on * 1e3:.2f} ms with it, {off * 1e3:.2f} without (planning {1e3 * (on - off):.2f})")
+        print(f"global planner on {name}, ms per environment reset (the grid and 3 paths): {'; '.join(cells)};"
+              f" one path {bench_paths(name) * 1e3:.3f} ms")
     print("targets: >= 200,000 robot-steps/s at E=256; >= 5,000 env-steps/s at E=1")
 
 

@@ -4,10 +4,12 @@ A local policy cannot find a door it cannot see; a navigation stack pairs it wit
 planner on the static map. Per environment reset (the map: walls, circles and polygons, never
 humans or robots) and per robot start and goal:
 
-1. ``blocked_grid``: cells of side ``resolution``, BLOCKED where the centre lies within
-   ``radius + clearance`` of a wall or an obstacle (shapely: the static parts buffered and
-   merged, then ``intersects_xy`` over the centres), NEAR within a further ``comfort`` of a
-   BLOCKED cell (scipy's Euclidean distance transform of the grid).
+1. ``blocked_grids``: cells of side ``resolution``, BLOCKED where the centre lies within
+   ``radius + clearance`` of a wall or an obstacle (shapely: every static part buffered, then
+   ``intersects_xy`` at the centres inside its bounding box), NEAR within a further ``comfort``
+   of a BLOCKED cell (as a Euclidean distance transform of the grid measures it). The
+   environments that reset together are planned in one batch: one shapely call grows every
+   part of every map, one tests them all.
 2. ``plan_path``: A* on that grid (8-connected, `pyastar2d`'s C++ search: about 0.02-0.3 ms on
    a 120 x 120 grid, where scipy's Dijkstra or scikit-fmm's fast marching fill the whole grid in
    1-2 ms and networkx's pure-Python A* takes about 25 ms; ``docs/design.md``, "Global
@@ -31,18 +33,18 @@ mazes) keeps an even subset of its corners.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
 import pyastar2d
 import shapely
 from numba import njit
-from scipy import ndimage
 
 from hamron.sim.geometry import closest_param
 from hamron.sim.shapes import StaticMap
 
-__all__ = ["MAX_PATH_POINTS", "Plans", "blocked_grid", "follow_paths", "path_length", "plan_path"]
+__all__ = ["MAX_PATH_POINTS", "Plans", "blocked_grid", "blocked_grids", "follow_paths", "path_length", "plan_path"]
 
 MAX_PATH_POINTS = 64
 _BACK = 1.0  # m of arc behind a robot's last closest point where the next one is searched
@@ -78,33 +80,92 @@ FREE, NEAR, BLOCKED = 0, 1, 2  # planning grid cells: room to spare, within the 
 NEAR_COST = 4.0  # A*'s cost of crossing a NEAR cell, against 1 for a FREE one
 
 
-def _grown(static_map: StaticMap, by: float) -> shapely.Geometry:
-    """The walls and obstacles grown by ``by`` (m), as one prepared area."""
-    m = static_map
-    parts = [shapely.buffer(m.walls, by, quad_segs=_QUAD_SEGS)]
-    if len(m.polygons):
-        parts.append(shapely.buffer(m.polygons, by, quad_segs=_QUAD_SEGS))
-    if len(m.circles):
-        parts.append(shapely.buffer(shapely.points(m.circles[:, :2]), m.circles[:, 2] + by, quad_segs=_QUAD_SEGS))
-    area = shapely.union_all(np.concatenate(parts))
-    shapely.prepare(area)
-    return area
+def _grown_parts(static_maps: Sequence[StaticMap], by: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every wall, polygon and circle of ``static_maps`` grown by ``by`` (m), each its own
+    prepared area (shapely, vectorised over all maps at once), and the index of its map."""
+
+    def owners(kind: str) -> np.ndarray:
+        return np.repeat(np.arange(len(static_maps)), [len(getattr(m, kind)) for m in static_maps])
+
+    walls = np.concatenate([m.walls for m in static_maps])
+    polygons = np.concatenate([m.polygons for m in static_maps])
+    circles = np.concatenate([m.circles for m in static_maps])
+    parts = np.concatenate([
+        shapely.buffer(walls, by, quad_segs=_QUAD_SEGS),
+        shapely.buffer(polygons, by, quad_segs=_QUAD_SEGS),
+        shapely.buffer(shapely.points(circles[:, :2]), circles[:, 2] + by, quad_segs=_QUAD_SEGS),
+    ])  # fmt: skip
+    owner = np.concatenate([owners("walls"), owners("polygons"), owners("circles")])
+    keep = ~shapely.is_empty(parts)  # a zero-width growth of a line has no area
+    shapely.prepare(parts[keep])
+    return parts[keep], owner[keep]
 
 
-def blocked_grid(static_map: StaticMap, half: float, resolution: float, inflation: float, comfort: float = 0.0) -> np.ndarray:
-    """``[n, n]`` uint8, row i and column j the cell centred at ``(-half + (j + 1/2) res,
-    -half + (i + 1/2) res)``: ``BLOCKED`` where the centre is within ``inflation`` of a wall (the
-    borders included) or an obstacle (exact, from shapely), ``NEAR`` where it is within
+def _box_cells(bounds: np.ndarray, half: float, resolution: float, n: int) -> tuple[np.ndarray, ...]:
+    """The cells (one cell of margin included) whose centres may lie in each box ``[P, 4]``
+    (xmin, ymin, xmax, ymax): the box's index, row and column of each, box after box."""
+    lo = np.floor((bounds[:, :2] + half) / resolution - 0.5).astype(np.int64).clip(0, n - 1)  # [P, 2] (col, row)
+    hi = np.ceil((bounds[:, 2:] + half) / resolution - 0.5).astype(np.int64).clip(0, n - 1)
+    cols, rows = (hi - lo + 1).T
+    count = rows * cols
+    box = np.repeat(np.arange(len(bounds)), count)
+    k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)  # the cell's place in its box
+    return box, lo[box, 1] + k // cols[box], lo[box, 0] + k % cols[box]
+
+
+def _within(blocked: np.ndarray, resolution: float, reach: float) -> np.ndarray:
+    """``[B, n, n]``: True where a cell's centre lies within ``reach`` of a True cell's centre,
+    measured as scipy's Euclidean distance transform measures it (``sqrt(di^2 + dj^2) *
+    resolution``), for all grids at once: the disc of offsets, row by row, as a sliding window
+    along the columns (from a running count) shifted along the rows."""
+    B, n, _ = blocked.shape
+    k = min(int(reach / resolution) + 1, n - 1)
+    d = np.arange(-k, k + 1)
+    disc = np.sqrt(d[:, None] ** 2 + d[None, :] ** 2) * resolution <= reach  # [2k+1, 2k+1]
+    count = np.zeros((B, n, n + 1), np.int32)
+    np.cumsum(blocked, axis=2, out=count[:, :, 1:])
+    j = np.arange(n)
+    out = np.zeros_like(blocked)
+    for di, row in zip(d, disc, strict=True):
+        if not row.any():
+            continue
+        w = int(abs(d[row]).max())  # the disc's half-width on this row
+        near = count[:, :, np.minimum(j + w + 1, n)] > count[:, :, np.maximum(j - w, 0)]  # [B, n, n]
+        if di >= 0:
+            out[:, : n - di] |= near[:, di:]
+        else:
+            out[:, -di:] |= near[:, : n + di]
+    return out
+
+
+def blocked_grids(
+    static_maps: Sequence[StaticMap], half: float, resolution: float, inflation: float, comfort: float = 0.0
+) -> np.ndarray:
+    """``[B, n, n]`` uint8, one grid per map, row i and column j the cell centred at ``(-half + (j
+    + 1/2) res, -half + (i + 1/2) res)``: ``BLOCKED`` where the centre is within ``inflation`` of a
+    wall (the borders included) or an obstacle (exact, from shapely), ``NEAR`` where it is within
     ``comfort`` of a BLOCKED cell's centre (on the grid: a cost band needs no more), else
-    ``FREE``."""
+    ``FREE``. All maps at once: every part grown in one call, and each tested only at the cell
+    centres inside its bounding box, in one call (a centre is in the grown map exactly when it is
+    in one grown part); about 3-5x faster than testing every centre against the merged map."""
     n = grid_size(2 * half, resolution)
+    parts, owner = _grown_parts(static_maps, inflation)
+    box, i, j = _box_cells(shapely.bounds(parts), half, resolution, n)
     c = -half + (np.arange(n) + 0.5) * resolution
-    x, y = np.meshgrid(c, c)
-    blocked = shapely.intersects_xy(_grown(static_map, inflation), x, y)
+    inside = shapely.intersects_xy(parts[box], c[j], c[i])
+    blocked = np.zeros((len(static_maps), n, n), bool)
+    blocked[owner[box[inside]], i[inside], j[inside]] = True
     grid = np.where(blocked, BLOCKED, FREE).astype(np.uint8)
-    if comfort > 0 and blocked.any():
-        grid[~blocked & (ndimage.distance_transform_edt(~blocked) * resolution <= comfort)] = NEAR
+    if comfort > 0:
+        grid[~blocked & _within(blocked, resolution, comfort)] = NEAR
     return grid
+
+
+def blocked_grid(
+    static_map: StaticMap, half: float, resolution: float, inflation: float, comfort: float = 0.0
+) -> np.ndarray:
+    """``[n, n]``: :func:`blocked_grids` of one map."""
+    return blocked_grids([static_map], half, resolution, inflation, comfort)[0]
 
 
 def _cell(p: np.ndarray, half: float, resolution: float, n: int) -> tuple[int, int]:

@@ -34,7 +34,7 @@ from hamron.sim.dynamics import AdvanceParams, AdvanceState, Motion, Outcomes, a
 from hamron.sim.layouts import UNUSED, draw_layout, in_use, rows_needed
 from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
 from hamron.sim.observation import STATE_DIM, Observation, S, lidar_angles, node_dim
-from hamron.sim.planner import MAX_PATH_POINTS, Plans, blocked_grid, follow_paths, grid_size, plan_path
+from hamron.sim.planner import MAX_PATH_POINTS, Plans, blocked_grids, follow_paths, grid_size, plan_path
 from hamron.sim.scenario import Scenario
 from hamron.sim.shapes import StaticMap, ring_edges
 from hamron.sim.social_force import Crowd, Surroundings, social_force_params, social_force_velocity
@@ -340,12 +340,12 @@ class Simulator:
 
     # ------------------------------------------------------------- planning
     def plan_envs(self, st: State, envs: np.ndarray) -> None:
-        """The planning grid of environments ``envs`` from their static map, and a path for each
-        of their robots from where it stands (``hamron.sim.planner``)."""
+        """The planning grids of environments ``envs`` from their static maps (all in one batch),
+        and a path for each of their robots from where it stands (``hamron.sim.planner``)."""
         cfg = self.planner
         inflation = self.cfg.robot.radius + cfg.clearance
-        for e in envs:
-            st.plans.grid[e] = blocked_grid(self.static_map(st, int(e)), self.half, cfg.resolution, inflation, cfg.comfort)
+        maps = [self.static_map(st, int(e)) for e in envs]
+        st.plans.grid[envs] = blocked_grids(maps, self.half, cfg.resolution, inflation, cfg.comfort)
         self.plan_robots(st, np.repeat(envs, self.R), np.tile(np.arange(self.R), len(envs)))
 
     def plan_robots(self, st: State, rows_e: np.ndarray, rows_k: np.ndarray) -> None:

@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 import shapely
+from scipy import ndimage
 
 from hamron.sim.env import VectorEnv
 from hamron.sim.observation import S
-from hamron.sim.planner import BLOCKED, NEAR, blocked_grid, follow_paths, path_length, plan_path
+from hamron.sim.planner import BLOCKED, NEAR, blocked_grid, blocked_grids, follow_paths, path_length, plan_path
 from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.shapes import StaticMap
 from hamron.sim.simulator import Simulator, border_walls
@@ -46,6 +47,38 @@ def test_the_grid_blocks_what_lies_within_the_inflation_of_a_circle_and_the_bord
     # the comfort band, measured on the grid between cell centres: within a cell of the exact one
     assert near[(d > 0.35 + 1e-9) & (d < 0.65 - RES)].all() and not near[d > 0.65 + RES].any()
     assert blocked[int((-0.5 + HALF) / RES), int((1.0 + HALF) / RES)]  # row y, column x
+
+
+def merged_grid(m: StaticMap, resolution: float, inflation: float, comfort: float) -> np.ndarray:
+    """The grid the slow way, as an oracle: every cell centre tested against the union of the
+    grown parts, the comfort band from scipy's Euclidean distance transform."""
+    parts = [shapely.buffer(m.walls, inflation, quad_segs=8), shapely.buffer(m.polygons, inflation, quad_segs=8)]
+    parts.append(shapely.buffer(shapely.points(m.circles[:, :2]), m.circles[:, 2] + inflation, quad_segs=8))
+    area = shapely.union_all(np.concatenate(parts))
+    n = round(2 * HALF / resolution)
+    c = -HALF + (np.arange(n) + 0.5) * resolution
+    blocked = shapely.intersects_xy(area, *np.meshgrid(c, c))
+    grid = np.where(blocked, BLOCKED, 0).astype(np.uint8)
+    if comfort > 0:
+        grid[~blocked & (ndimage.distance_transform_edt(~blocked) * resolution <= comfort)] = NEAR
+    return grid
+
+
+@pytest.mark.parametrize("name", ["paper_default", "procedural", "office"])
+def test_grids_planned_in_one_batch_equal_each_map_merged_and_tested_at_every_cell(name):
+    sc = planning(load_scenario(name))
+    env = VectorEnv(sc, num_envs=6, seed=11)
+    env.reset()
+    maps = [env.sim.static_map(env.state, e) for e in range(6)]
+    assert len({(m.circles.tobytes(), *shapely.to_wkb(m.polygons)) for m in maps}) == 6  # six different maps
+    for resolution, inflation, comfort in ((0.1, 0.35, 0.3), (0.1, 0.35, 0.0), (0.25, 0.5, 1.3)):
+        grids = blocked_grids(maps, HALF, resolution, inflation, comfort)
+        for m, grid in zip(maps, grids, strict=True):
+            np.testing.assert_array_equal(grid, merged_grid(m, resolution, inflation, comfort))
+    # what the simulator planned on at the reset is the same batch
+    cfg = sc.sim
+    expect = blocked_grids(maps, HALF, cfg.planner.resolution, cfg.robot.radius + cfg.planner.clearance, cfg.planner.comfort)
+    np.testing.assert_array_equal(env.state.plans.grid, expect)
 
 
 def test_an_open_arena_gives_the_straight_line():
