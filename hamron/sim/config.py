@@ -98,6 +98,14 @@ class PlannerConfig(_Strict):
     replan_distance: float = Field(
         1.0, gt=0, le=MAX_LENGTH, description="A robot farther than this from its path gets a new one (m)."
     )
+    goal_in_sight: bool = Field(
+        False,
+        description=(
+            "Where a robot could drive straight to its goal without touching a wall or a polygon obstacle,"
+            " its observed goal is the goal itself instead of the waypoint (round obstacles, humans and robots"
+            " are left to the policy; the reward still follows the path)."
+        ),
+    )
 
 
 class SimConfig(_Strict):

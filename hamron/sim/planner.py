@@ -25,6 +25,8 @@ humans or robots) and per robot start and goal:
    distance to it) and the *waypoint* (the point ``lookahead`` further along the path, the goal
    near the end). The potential reward (eq. 3) follows the remaining length, the observation's
    goal is the waypoint; a robot farther than ``replan_distance`` from its path gets a new one.
+   With ``goal_in_sight`` the waypoint is the goal itself wherever the robot could drive
+   straight to it without touching a wall or a polygon (``goals_in_sight``).
 
 Paths are stored padded to ``MAX_PATH_POINTS`` corners (``Plans``); a longer one (only in
 mazes) keeps an even subset of its corners.
@@ -41,10 +43,10 @@ import pyastar2d
 import shapely
 from numba import njit
 
-from hamron.sim.geometry import closest_param
+from hamron.sim.geometry import closest_param, segment_segment_distance
 from hamron.sim.shapes import StaticMap
 
-__all__ = ["MAX_PATH_POINTS", "Plans", "blocked_grid", "blocked_grids", "follow_paths", "path_length", "plan_path"]
+__all__ = ["MAX_PATH_POINTS", "Plans", "blocked_grid", "blocked_grids", "follow_paths", "goals_in_sight", "path_length", "plan_path"]
 
 MAX_PATH_POINTS = 64
 _BACK = 1.0  # m of arc behind a robot's last closest point where the next one is searched
@@ -244,6 +246,34 @@ def plan_path(grid: np.ndarray, start, goal, half: float, resolution: float) -> 
     if len(pts) > MAX_PATH_POINTS:
         pts = pts[np.unique(np.linspace(0, len(pts) - 1, MAX_PATH_POINTS).round().astype(np.int64))]
     return pts
+
+
+@njit(cache=True)
+def goals_in_sight(segments, pos, goal, active, radius, waypoint):
+    """Set the waypoint ``[E, R, 2]`` of every active robot whose goal is in sight to the goal:
+    where its body (``radius`` [E, R]) driven straight at the goal touches none of its
+    environment's ``segments`` ``[E, W, 4]`` (walls and polygon edges; zero-length rows are
+    spare). Round obstacles, humans and robots do not count: the policy steers round those
+    as it does without the planner, and the path leads only where a wall is in the way
+    (``PlannerConfig.goal_in_sight``)."""
+    E, R = active.shape
+    for e in range(E):
+        for r in range(R):
+            if not active[e, r]:
+                continue
+            ax = pos[e, r, 0]
+            ay = pos[e, r, 1]
+            bx = goal[e, r, 0]
+            by = goal[e, r, 1]
+            clear = True
+            for w in range(segments.shape[1]):
+                cx, cy, dx, dy = segments[e, w, 0], segments[e, w, 1], segments[e, w, 2], segments[e, w, 3]
+                if (cx != dx or cy != dy) and segment_segment_distance(ax, ay, bx, by, cx, cy, dx, dy) < radius[e, r]:
+                    clear = False
+                    break
+            if clear:
+                waypoint[e, r, 0] = bx
+                waypoint[e, r, 1] = by
 
 
 def path_length(pts: np.ndarray) -> float:

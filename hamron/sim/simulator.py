@@ -34,7 +34,7 @@ from hamron.sim.dynamics import AdvanceParams, AdvanceState, Motion, Outcomes, a
 from hamron.sim.layouts import UNUSED, draw_layout, in_use, rows_needed
 from hamron.sim.lidar import LidarParams, LidarRobots, LidarWorld, lidar_scan
 from hamron.sim.observation import STATE_DIM, Observation, S, lidar_angles, node_dim
-from hamron.sim.planner import MAX_PATH_POINTS, Plans, blocked_grids, follow_paths, grid_size, plan_path
+from hamron.sim.planner import MAX_PATH_POINTS, Plans, blocked_grids, follow_paths, goals_in_sight, grid_size, plan_path
 from hamron.sim.scenario import Scenario
 from hamron.sim.shapes import StaticMap, ring_edges
 from hamron.sim.social_force import Crowd, Surroundings, social_force_params, social_force_velocity
@@ -370,6 +370,8 @@ class Simulator:
             pl.path, pl.count, st.robot_pos, which, float(self.planner.lookahead), pl.progress, pl.remaining,
             pl.waypoint, deviation,
         )  # fmt: skip
+        if self.planner.goal_in_sight:
+            goals_in_sight(st.walls, st.robot_pos, st.robot_goal, which, st.robot_radius, pl.waypoint)
         return deviation
 
     # ------------------------------------------------------------ geometry out
@@ -572,7 +574,10 @@ class Simulator:
         goal = sub.robot_goal if self.planner is None else sub.plans.waypoint  # the planner's goal: its waypoint
         intrinsic_state(sub.robot_pos, sub.robot_vel, sub.robot_yaw, goal, sub.robot_radius, sub.robot_speed, state)
         if self.planner:
-            state[..., S["goal_dist"]] = sub.plans.remaining
+            dist = sub.plans.remaining
+            if self.planner.goal_in_sight:  # a robot that observes its goal observes its straight distance too
+                dist = np.where(np.all(sub.plans.waypoint == sub.robot_goal, -1), state[..., S["goal_dist"]], dist)
+            state[..., S["goal_dist"]] = dist
         obs = Observation(
             lidar=lidar.astype(np.float32), state=state, nodes=nodes, mask=mask, active=sub.robot_active.copy()
         )

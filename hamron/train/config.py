@@ -27,6 +27,10 @@ class TrainConfig(BaseModel):
         False,
         description="Turn the global planner on (sim.planner.enabled) in the training scenario: the robots steer at waypoints along a path on the static map, and the checkpoint takes it wherever it runs (docs/design.md, Global waypoints).",
     )
+    goal_in_sight: bool = Field(
+        False,
+        description="With waypoints: a robot that could drive straight to its goal without touching a wall or a polygon obstacle observes the goal itself instead of the waypoint (sim.planner.goal_in_sight).",
+    )
     init_from: str | None = Field(
         None,
         description="Start from the network of this checkpoint (a name, as for hamron simulate --policy, or a path) instead of a fresh initialisation; its architecture must be arch's, and the optimiser starts fresh: fine-tunes a trained policy on other scenarios.",
@@ -89,6 +93,12 @@ class TrainConfig(BaseModel):
     def _envs_split_over_workers(self) -> TrainConfig:
         if self.num_envs % self.workers:
             raise ValueError(f"workers: {self.workers} processes cannot share num_envs = {self.num_envs} environments evenly")
+        return self
+
+    @model_validator(mode="after")
+    def _goal_in_sight_needs_waypoints(self) -> TrainConfig:
+        if self.goal_in_sight and not self.waypoints:
+            raise ValueError("goal_in_sight: it changes the waypoints, so it needs waypoints on")
         return self
 
     @model_validator(mode="after")

@@ -273,13 +273,13 @@ class Trainer:
                 mix_scenarios = load_mixture(cfg.scenario_mix, robots=cfg.robots)
             if list(mix_scenarios) != list(cfg.scenario_mix):
                 raise ValueError(f"mix_scenarios: names {list(mix_scenarios)} differ from scenario_mix's {list(cfg.scenario_mix)}")
-            self.mix_scenarios = {name: with_waypoints(sc, cfg.waypoints) for name, sc in mix_scenarios.items()}
+            self.mix_scenarios = {name: with_waypoints(sc, cfg) for name, sc in mix_scenarios.items()}
             scenario = list(self.mix_scenarios.values())[main_component(list(cfg.scenario_mix.values()))]
         elif scenario is None:
             scenario = load_scenario(cfg.scenario)
             if cfg.robots is not None:
                 scenario = scenario.with_robots(cfg.robots)
-        self.scenario = with_waypoints(scenario, cfg.waypoints)
+        self.scenario = with_waypoints(scenario, cfg)
         self.rank, self.world = rank, cfg.workers
         seed = worker_seed(cfg.seed, rank)
         # This process's share of the environments (E, B: local; batch_steps: all processes').
@@ -745,11 +745,13 @@ class Trainer:
         return trainer
 
 
-def with_waypoints(scenario: Scenario, waypoints: bool) -> Scenario:
-    """``scenario`` with the global planner turned on where ``waypoints`` (TrainConfig.waypoints)."""
-    if not waypoints:
+def with_waypoints(scenario: Scenario, cfg: TrainConfig) -> Scenario:
+    """``scenario`` with the global planner turned on where ``cfg.waypoints``, and the goal in
+    sight observed where ``cfg.goal_in_sight`` (the scenario's own planner settings otherwise)."""
+    if not cfg.waypoints:
         return scenario
-    return scenario.with_planner(scenario.sim.planner.model_copy(update={"enabled": True}))
+    update = {"enabled": True} | ({"goal_in_sight": True} if cfg.goal_in_sight else {})
+    return scenario.with_planner(scenario.sim.planner.model_copy(update=update))
 
 
 def mix_scenarios_of(data: dict[str, Any]) -> dict[str, Scenario]:

@@ -12,7 +12,16 @@ from scipy import ndimage
 
 from hamron.sim.env import VectorEnv
 from hamron.sim.observation import S
-from hamron.sim.planner import BLOCKED, NEAR, blocked_grid, blocked_grids, follow_paths, path_length, plan_path
+from hamron.sim.planner import (
+    BLOCKED,
+    NEAR,
+    blocked_grid,
+    blocked_grids,
+    follow_paths,
+    goals_in_sight,
+    path_length,
+    plan_path,
+)
 from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.shapes import StaticMap
 from hamron.sim.simulator import Simulator, border_walls
@@ -251,3 +260,53 @@ def test_driving_at_the_waypoint_goes_through_the_door():
     assert out.outcome[0, 0] == SUCCESS
     assert np.median(gains) == pytest.approx(0.25, abs=0.01)  # 1 m/s for 0.25 s, along the path
     assert sum(gains) > path_length(np.array([(-4.0, 4.0), (0.0, 0.25), (4.0, 4.0)])) - 1.0
+
+
+def sight(walls, pos, goal, radius=0.3, waypoint=(9.0, 9.0)):
+    """``goals_in_sight`` for one robot among ``walls`` [k, 4]; returns its waypoint after."""
+    wp = np.array(waypoint, float).reshape(1, 1, 2)
+    segs = np.asarray(walls, float).reshape(1, -1, 4)
+    goals_in_sight(segs, np.array(pos, float).reshape(1, 1, 2), np.array(goal, float).reshape(1, 1, 2),
+                   np.ones((1, 1), bool), np.full((1, 1), radius), wp)  # fmt: skip
+    return tuple(wp[0, 0])
+
+
+def test_a_goal_is_in_sight_unless_a_wall_or_polygon_edge_comes_within_the_robot_radius():
+    pos, goal = (-3.0, 0.0), (3.0, 0.0)
+    assert sight([(0.0, -1.0, 0.0, 1.0)], pos, goal) == (9.0, 9.0)  # a wall across the way
+    assert sight([(0.0, 0.25, 0.0, 2.0)], pos, goal) == (9.0, 9.0)  # its end within the radius
+    assert sight([(0.0, 0.35, 0.0, 2.0)], pos, goal) == goal  # its end just beyond it
+    assert sight([(-5.0, 1.0, 5.0, 1.0)], pos, goal) == goal  # a wall alongside
+    assert sight([(0.0, 0.0, 0.0, 0.0), (1.0, 1.0, 1.0, 1.0)], pos, goal) == goal  # spare rows are no walls
+    assert sight([(0.0, 1.0, 0.0, 0.5)], pos, goal, radius=0.6) == (9.0, 9.0)  # a wider robot
+
+
+def test_with_the_goal_in_sight_the_open_arena_observes_the_goal_and_the_doorway_the_path():
+    # paper_default has no walls but its borders: every robot observes its goal, and sees
+    # exactly what it sees without the planner (only the reward follows the path)
+    sighted = VectorEnv(planning(load_scenario("paper_default"), goal_in_sight=True), num_envs=4, seed=2)
+    plain = VectorEnv(load_scenario("paper_default"), num_envs=4, seed=2)
+    a, b = sighted.reset(), plain.reset()
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(30, 4, 3, 2))
+    for act in actions:
+        np.testing.assert_array_equal(a.state, b.state)
+        np.testing.assert_array_equal(a.nodes, b.nodes)
+        st = sighted.state
+        np.testing.assert_array_equal(st.plans.waypoint[st.robot_active], st.robot_goal[st.robot_active])
+        a, b = sighted.step(act)[0], plain.step(act)[0]
+    without = VectorEnv(planning(load_scenario("paper_default")), num_envs=4, seed=2).reset()
+    assert not np.array_equal(without.state, plain.reset().state)  # (the waypoint, not the goal)
+
+    door = load_scenario("doorway")
+    env = VectorEnv(planning(door, goal_in_sight=True), num_envs=8, seed=0)
+    env.reset()
+    st = env.state
+    behind = np.zeros(st.robot_active.shape, bool)
+    for e in range(8):
+        for k in range(3):
+            line = shapely.LineString([st.robot_pos[e, k], st.robot_goal[e, k]])
+            behind[e, k] = shapely.distance(line, env.sim.static_map(st, e).walls[4:]).min() < st.robot_radius[e, k]
+    assert behind.any() and (~behind).any()
+    at_goal = np.all(st.plans.waypoint == st.robot_goal, -1)
+    np.testing.assert_array_equal(at_goal[behind], False)
+    assert at_goal[~behind].all()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
+from pydantic import ValidationError
 
 from hamron.cli import main as hamron_main
 from hamron.evaluate import evaluate
@@ -27,6 +29,18 @@ def test_training_with_waypoints_plans_and_the_checkpoint_says_so(tmp_path):
     assert plain.env.state.plans is None
     plain.train(progress=False)
     assert load_checkpoint_policy(tmp_path / "plain" / POLICY_FILE, plain.scenario.sim).planner is None
+
+
+def test_goal_in_sight_trains_into_the_checkpoint_and_needs_waypoints(tmp_path):
+    with pytest.raises(ValidationError, match="goal_in_sight: it changes the waypoints, so it needs waypoints on"):
+        tiny_config(goal_in_sight=True)
+    t = Trainer(tiny_config(waypoints=True, goal_in_sight=True, total_steps=16 * 2 * 2), tmp_path / "run", scenario=tiny_scenario())
+    assert t.scenario.sim.planner.goal_in_sight
+    t.train(progress=False)
+    planner = load_checkpoint_policy(tmp_path / "run" / POLICY_FILE, t.scenario.sim).planner
+    assert planner.enabled and planner.goal_in_sight
+    # without the option a scenario keeps its own setting
+    assert not Trainer(tiny_config(waypoints=True), tmp_path / "other", scenario=tiny_scenario()).scenario.sim.planner.goal_in_sight
 
 
 def test_a_waypoint_checkpoint_turns_the_planner_on_whatever_the_scenario_says(tmp_path, capsys):
