@@ -248,32 +248,30 @@ def plan_path(grid: np.ndarray, start, goal, half: float, resolution: float) -> 
     return pts
 
 
+@njit(cache=True, inline="always")
+def _clear_way(segments, a, b, radius):
+    """True when a disc of ``radius`` moved from ``a`` to ``b`` touches none of ``segments``
+    ``[W, 4]`` (zero-length rows are spare)."""
+    for w in range(segments.shape[0]):
+        cx, cy, dx, dy = segments[w, 0], segments[w, 1], segments[w, 2], segments[w, 3]
+        if (cx != dx or cy != dy) and segment_segment_distance(a[0], a[1], b[0], b[1], cx, cy, dx, dy) < radius:
+            return False
+    return True
+
+
 @njit(cache=True)
 def goals_in_sight(segments, pos, goal, active, radius, waypoint):
     """Set the waypoint ``[E, R, 2]`` of every active robot whose goal is in sight to the goal:
     where its body (``radius`` [E, R]) driven straight at the goal touches none of its
-    environment's ``segments`` ``[E, W, 4]`` (walls and polygon edges; zero-length rows are
-    spare). Round obstacles, humans and robots do not count: the policy steers round those
-    as it does without the planner, and the path leads only where a wall is in the way
-    (``PlannerConfig.goal_in_sight``)."""
-    E, R = active.shape
-    for e in range(E):
-        for r in range(R):
-            if not active[e, r]:
-                continue
-            ax = pos[e, r, 0]
-            ay = pos[e, r, 1]
-            bx = goal[e, r, 0]
-            by = goal[e, r, 1]
-            clear = True
-            for w in range(segments.shape[1]):
-                cx, cy, dx, dy = segments[e, w, 0], segments[e, w, 1], segments[e, w, 2], segments[e, w, 3]
-                if (cx != dx or cy != dy) and segment_segment_distance(ax, ay, bx, by, cx, cy, dx, dy) < radius[e, r]:
-                    clear = False
-                    break
-            if clear:
-                waypoint[e, r, 0] = bx
-                waypoint[e, r, 1] = by
+    environment's ``segments`` ``[E, W, 4]`` (walls and polygon edges). Round obstacles, humans
+    and robots do not count: the policy steers round those as it does without the planner, and
+    the path leads only where a wall is in the way (``PlannerConfig.goal_in_sight``)."""
+    es, rs = np.nonzero(active)
+    for i in range(es.shape[0]):
+        e, r = es[i], rs[i]
+        if _clear_way(segments[e], pos[e, r], goal[e, r], radius[e, r]):
+            waypoint[e, r, 0] = goal[e, r, 0]
+            waypoint[e, r, 1] = goal[e, r, 1]
 
 
 def path_length(pts: np.ndarray) -> float:
