@@ -100,10 +100,11 @@ def bench_planning(name: str, num_envs: int, repeats: int = 30) -> tuple[float, 
         sim = Simulator(sc.with_planner(sc.sim.planner.model_copy(update={"enabled": enabled})), num_envs)
         rng = np.random.default_rng(0)
         sim.reset(rng)  # compilation
+        resets = max(1, repeats // num_envs)
         t0 = time.perf_counter()
-        for _ in range(max(1, repeats // num_envs)):
+        for _ in range(resets):
             sim.reset(rng)
-        times.append((time.perf_counter() - t0) / max(1, repeats // num_envs) / num_envs)
+        times.append((time.perf_counter() - t0) / resets / num_envs)
     return times[0], times[1]
 
 

@@ -128,11 +128,14 @@ def _within(blocked: np.ndarray, resolution: float, reach: float) -> np.ndarray:
     np.cumsum(blocked, axis=2, out=count[:, :, 1:])
     j = np.arange(n)
     out = np.zeros_like(blocked)
+    windows: dict[int, np.ndarray] = {}  # half-width -> [B, n, n]: rows di and -di share one
     for di, row in zip(d, disc, strict=True):
         if not row.any():
             continue
         w = int(abs(d[row]).max())  # the disc's half-width on this row
-        near = count[:, :, np.minimum(j + w + 1, n)] > count[:, :, np.maximum(j - w, 0)]  # [B, n, n]
+        if w not in windows:
+            windows[w] = count[:, :, np.minimum(j + w + 1, n)] > count[:, :, np.maximum(j - w, 0)]
+        near = windows[w]
         if di >= 0:
             out[:, : n - di] |= near[:, di:]
         else:
