@@ -1,0 +1,91 @@
+"""What the crowd costs a policy: one scenario evaluated as it is and with parts of its crowd
+taken out, and how fast the crowd itself moves.
+
+For each ``POLICY:SCENARIO`` prints success / collision / timeout (95% Wilson intervals) on the
+same episodes for the scenario as it is, without its fixed walkers (``humans.fixed``), without
+its randomly drawn humans (``humans.count``), without any human, and with one robot. Then the
+crowd's own flow with every robot standing still: the walkers' and the random humans' mean speed
+as a share of their preferred speed, in 5 s blocks of the episode. A share that falls and stays
+low is a jam of the crowd's own making (the humans do not see robots), which no policy can
+clear. Run::
+
+    python bench/crowd_ablation.py hamron_generalist_3r:doorway hamron_generalist_3r:dense_crowd
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from hamron.evaluate import evaluate
+from hamron.policy.registry import load_policy
+from hamron.sim.env import VectorEnv
+from hamron.sim.scenario import Robots, Scenario, load_scenario
+
+BLOCK_S = 5.0  # s: the crowd's flow is averaged over blocks of this length
+
+
+def variants(sc: Scenario) -> dict[str, Scenario]:
+    """The scenario as it is and with parts of its crowd (or all robots but one) taken out."""
+    humans = sc.humans
+    out = {"as it is": sc}
+    if humans.fixed:
+        out["without the fixed walkers"] = sc.model_copy(update={"humans": humans.model_copy(update={"fixed": []})})
+    if humans.count:
+        out["without the random humans"] = sc.model_copy(update={"humans": humans.model_copy(update={"count": 0})})
+    if humans.fixed and humans.count:
+        out["without any human"] = sc.model_copy(update={"humans": humans.model_copy(update={"count": 0, "fixed": []})})
+    if sc.robots.count + len(sc.robots.fixed) > 1:
+        out["with one robot"] = sc.model_copy(update={"robots": Robots(count=1)})
+    return {name: v.revalidate() for name, v in out.items()}
+
+
+def crowd_flow(sc: Scenario, episodes: int, seed: int) -> dict[str, np.ndarray]:
+    """Mean speed over preferred speed of the moving humans, per block of ``BLOCK_S``, with the
+    robots standing still: ``{"walkers": [blocks], "random humans": [blocks]}`` (a group the
+    scenario lacks, or one that stands still, is left out)."""
+    env = VectorEnv(sc, num_envs=episodes, seed=seed, end_mode="remove")
+    env.reset()
+    steps = sc.sim.max_steps
+    per_block = max(1, round(BLOCK_S / sc.sim.dt))
+    fixed = len(sc.humans.fixed)
+    share = np.empty((steps, episodes, env.state.human_pos.shape[1]))
+    still = np.zeros((episodes, env.num_robots, 2))
+    for t in range(steps):
+        env.step(still)
+        speed = np.linalg.norm(env.state.human_vel, axis=-1)
+        share[t] = speed / np.maximum(env.state.human_speed, 1e-9)
+    moving = env.state.human_speed[0] > 0  # [H]: humans that walk at all
+    groups = {"walkers": np.arange(share.shape[2]) < fixed}
+    groups["random humans"] = ~groups["walkers"]
+    n_blocks = steps // per_block
+    out = {}
+    for name, members in groups.items():
+        sel = members[: share.shape[2]] & moving
+        if sel.any():
+            out[name] = share[: n_blocks * per_block, :, sel].reshape(n_blocks, -1).mean(axis=1)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("pairs", nargs="+", help="POLICY:SCENARIO")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    for pair in args.pairs:
+        policy_name, _, scenario_name = pair.rpartition(":")
+        sc = load_scenario(scenario_name)
+        policy = load_policy(policy_name, sc.sim)
+        print(f"{policy_name} on {scenario_name}, seed {args.seed}, {args.episodes} episodes (success / collision / timeout):")
+        for name, v in variants(sc).items():
+            s = evaluate(policy, v, args.episodes, seed=args.seed).summary()
+            print(f"  {name:28s} {s['success']} / {s['collision']} / {s['timeout']}")
+        for name, blocks in crowd_flow(sc, args.episodes, args.seed).items():
+            shares = ", ".join(f"{b:.2f}" for b in blocks)
+            print(f"  {name}' speed / preferred speed, robots standing, per {BLOCK_S:g} s: {shares}")
+
+
+if __name__ == "__main__":
+    main()
