@@ -12,9 +12,8 @@ share where the human closed in faster than the robot. Run::
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
+from policy_pairs import parse_pairs
 
 from hamron.evaluate import evaluate
 from hamron.policy.registry import load_policy
@@ -49,13 +48,8 @@ def approaches(policy_name: str, scenario_name: str, episodes: int, seed: int) -
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("pairs", nargs="+", help="POLICY:SCENARIO")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
-    args = p.parse_args()
-    for pair in args.pairs:
-        policy_name, _, scenario_name = pair.rpartition(":")
+    pairs, args = parse_pairs(__doc__)
+    for policy_name, scenario_name in pairs:
         a, n = approaches(policy_name, scenario_name, args.episodes, args.seed)
         if not len(a):
             print(f"{policy_name} on {scenario_name} (seed {args.seed}): no collision with a human in {n} robot-episodes")

@@ -14,9 +14,8 @@ clear. Run::
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
+from policy_pairs import parse_pairs
 
 from hamron.evaluate import evaluate
 from hamron.policy.registry import load_policy
@@ -69,13 +68,8 @@ def crowd_flow(sc: Scenario, episodes: int, seed: int) -> dict[str, np.ndarray]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("pairs", nargs="+", help="POLICY:SCENARIO")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
-    args = p.parse_args()
-    for pair in args.pairs:
-        policy_name, _, scenario_name = pair.rpartition(":")
+    pairs, args = parse_pairs(__doc__)
+    for policy_name, scenario_name in pairs:
         sc = load_scenario(scenario_name)
         policy = load_policy(policy_name, sc.sim)
         print(f"{policy_name} on {scenario_name}, seed {args.seed}, {args.episodes} episodes (success / collision / timeout):")

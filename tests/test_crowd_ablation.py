@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from hamron.sim.scenario import load_scenario
 
-_SPEC = importlib.util.spec_from_file_location("crowd_ablation", Path(__file__).resolve().parents[1] / "bench" / "crowd_ablation.py")
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+sys.path.insert(0, str(BENCH))  # the script imports its sibling policy_pairs, as it does when run
+_SPEC = importlib.util.spec_from_file_location("crowd_ablation", BENCH / "crowd_ablation.py")
 crowd_ablation = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(crowd_ablation)
 
