@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hamron.policy.base import Arch
-from hamron.sim.config import SEED_MAX
+from hamron.sim.config import MAX_REWARD, SEED_MAX
 
 
 class TrainConfig(BaseModel):
@@ -30,6 +30,12 @@ class TrainConfig(BaseModel):
     goal_in_sight: bool = Field(
         False,
         description="With waypoints: a robot that could drive straight to its goal without touching a wall or a polygon obstacle observes the goal itself instead of the waypoint (sim.planner.goal_in_sight).",
+    )
+    collision_reward: float | None = Field(
+        None,
+        ge=-MAX_REWARD,
+        le=MAX_REWARD,
+        description="r_c, the reward on a collision (sim.reward.collision), in every training scenario in place of the scenario's own (None: the scenario's; the paper's is -1). Training only: what the policy is evaluated on does not depend on it.",
     )
     init_from: str | None = Field(
         None,

@@ -247,8 +247,8 @@ class Trainer:
     ):
         """``scenario``: the scenario to train on (default: ``cfg.scenario``'s, with ``cfg.robots``
         robots); ``mix_scenarios``: with ``cfg.scenario_mix``, the scenario of each of its names
-        (default: loaded by name, with ``cfg.robots`` robots). ``cfg.waypoints`` turns the planner
-        on in all of them.
+        (default: loaded by name, with ``cfg.robots`` robots). ``cfg.waypoints`` (the planner) and
+        ``cfg.collision_reward`` apply to all of them (``training_scenario``).
 
         ``rank``: this process's place among ``cfg.workers`` data-parallel processes (rank 0, the
         default, starts the others and alone writes the run folder; :mod:`hamron.train.workers`);
@@ -273,13 +273,13 @@ class Trainer:
                 mix_scenarios = load_mixture(cfg.scenario_mix, robots=cfg.robots)
             if list(mix_scenarios) != list(cfg.scenario_mix):
                 raise ValueError(f"mix_scenarios: names {list(mix_scenarios)} differ from scenario_mix's {list(cfg.scenario_mix)}")
-            self.mix_scenarios = {name: with_waypoints(sc, cfg) for name, sc in mix_scenarios.items()}
+            self.mix_scenarios = {name: training_scenario(sc, cfg) for name, sc in mix_scenarios.items()}
             scenario = list(self.mix_scenarios.values())[main_component(list(cfg.scenario_mix.values()))]
         elif scenario is None:
             scenario = load_scenario(cfg.scenario)
             if cfg.robots is not None:
                 scenario = scenario.with_robots(cfg.robots)
-        self.scenario = with_waypoints(scenario, cfg)
+        self.scenario = training_scenario(scenario, cfg)
         self.rank, self.world = rank, cfg.workers
         seed = worker_seed(cfg.seed, rank)
         # This process's share of the environments (E, B: local; batch_steps: all processes').
@@ -745,9 +745,13 @@ class Trainer:
         return trainer
 
 
-def with_waypoints(scenario: Scenario, cfg: TrainConfig) -> Scenario:
-    """``scenario`` with the global planner turned on where ``cfg.waypoints``, and the goal in
-    sight observed where ``cfg.goal_in_sight`` (the scenario's own planner settings otherwise)."""
+def training_scenario(scenario: Scenario, cfg: TrainConfig) -> Scenario:
+    """``scenario`` as ``cfg`` trains on it: the global planner turned on where ``cfg.waypoints``
+    (the goal in sight observed where ``cfg.goal_in_sight``), and the collision reward
+    ``cfg.collision_reward`` where given; the scenario's own settings otherwise."""
+    if cfg.collision_reward is not None:
+        reward = scenario.sim.reward.model_copy(update={"collision": cfg.collision_reward})
+        scenario = scenario.model_copy(update={"sim": scenario.sim.model_copy(update={"reward": reward})})
     if not cfg.waypoints:
         return scenario
     update = {"enabled": True} | ({"goal_in_sight": True} if cfg.goal_in_sight else {})

@@ -83,3 +83,16 @@ def test_orca_with_waypoints_steers_at_them():
     assert orca.planner is None  # a baseline takes the planner only from the scenario
     log = evaluate(orca, planned, episodes=3, seed=0)
     assert len(log) == 9
+
+
+def test_collision_reward_replaces_every_training_scenarios_own(tmp_path):
+    mix = {"paper_default": 0.5, "doorway": 0.5}
+    cfg = tiny_config(scenario_mix=mix, collision_reward=-3.0, waypoints=True, robots=2)
+    t = Trainer(cfg, tmp_path / "mix")
+    assert [sc.sim.reward.collision for sc in t.mix_scenarios.values()] == [-3.0, -3.0]
+    assert all(sc.sim.planner.enabled for sc in t.mix_scenarios.values())  # the other settings still apply
+    assert all(env.sim.cfg.reward.collision == -3.0 for env in t.env.envs)  # what the simulators reward
+    # without it a scenario keeps its own, and a value that is not a number is refused by name
+    assert Trainer(tiny_config(), tmp_path / "own", scenario=tiny_scenario()).scenario.sim.reward.collision == tiny_scenario().sim.reward.collision
+    with pytest.raises(ValidationError, match="collision_reward"):
+        tiny_config(collision_reward=float("nan"))
