@@ -48,7 +48,6 @@ def crowd_flow(sc: Scenario, episodes: int, seed: int) -> dict[str, np.ndarray]:
     env.reset()
     steps = sc.sim.max_steps
     per_block = max(1, round(BLOCK_S / sc.sim.dt))
-    fixed = len(sc.humans.fixed)
     share = np.empty((steps, episodes, env.state.human_pos.shape[1]))
     still = np.zeros((episodes, env.num_robots, 2))
     for t in range(steps):
@@ -56,12 +55,11 @@ def crowd_flow(sc: Scenario, episodes: int, seed: int) -> dict[str, np.ndarray]:
         speed = np.linalg.norm(env.state.human_vel, axis=-1)
         share[t] = speed / np.maximum(env.state.human_speed, 1e-9)
     moving = env.state.human_speed[0] > 0  # [H]: humans that walk at all
-    groups = {"walkers": np.arange(share.shape[2]) < fixed}
-    groups["random humans"] = ~groups["walkers"]
+    walkers = np.arange(share.shape[2]) < len(sc.humans.fixed)  # the fixed humans come first
     n_blocks = steps // per_block
     out = {}
-    for name, members in groups.items():
-        sel = members[: share.shape[2]] & moving
+    for name, members in (("walkers", walkers), ("random humans", ~walkers)):
+        sel = members & moving
         if sel.any():
             out[name] = share[: n_blocks * per_block, :, sel].reshape(n_blocks, -1).mean(axis=1)
     return out

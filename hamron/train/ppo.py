@@ -274,12 +274,13 @@ class Trainer:
             if list(mix_scenarios) != list(cfg.scenario_mix):
                 raise ValueError(f"mix_scenarios: names {list(mix_scenarios)} differ from scenario_mix's {list(cfg.scenario_mix)}")
             self.mix_scenarios = {name: training_scenario(sc, cfg) for name, sc in mix_scenarios.items()}
-            scenario = list(self.mix_scenarios.values())[main_component(list(cfg.scenario_mix.values()))]
-        elif scenario is None:
-            scenario = load_scenario(cfg.scenario)
-            if cfg.robots is not None:
-                scenario = scenario.with_robots(cfg.robots)
-        self.scenario = training_scenario(scenario, cfg)
+            self.scenario = list(self.mix_scenarios.values())[main_component(list(cfg.scenario_mix.values()))]
+        else:
+            if scenario is None:
+                scenario = load_scenario(cfg.scenario)
+                if cfg.robots is not None:
+                    scenario = scenario.with_robots(cfg.robots)
+            self.scenario = training_scenario(scenario, cfg)
         self.rank, self.world = rank, cfg.workers
         seed = worker_seed(cfg.seed, rank)
         # This process's share of the environments (E, B: local; batch_steps: all processes').
@@ -300,8 +301,8 @@ class Trainer:
         initial = None if (resume or cfg.init_from is None) else read_checkpoint(checkpoint_path(cfg.init_from))
         if initial is not None and net_config is None:
             net_config = parse_network_config(initial.get("arch", DEFAULT_ARCH), initial["net_config"])
-            check_compatible(net_config, scenario.sim, cfg.init_from)
-        self.net_config = net_config or network_config(cfg.arch, scenario.sim)
+            check_compatible(net_config, self.scenario.sim, cfg.init_from)
+        self.net_config = net_config or network_config(cfg.arch, self.scenario.sim)
         if architecture_of(self.net_config) != cfg.arch:
             where = f"the checkpoint {cfg.init_from!r} holds" if initial is not None else "the network config given is"
             raise ValueError(f"arch: the run trains {cfg.arch!r}, {where} {architecture_of(self.net_config)!r}'s")
