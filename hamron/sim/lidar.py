@@ -168,8 +168,12 @@ def _window(lo_ang, hi_ang, a0, inv_step, n):
     ray of margin each side."""
     f0 = (lo_ang - a0) * inv_step
     f1 = (hi_ang - a0) * inv_step
-    if f1 < -1.0 or f0 > n:  # also guards the int conversion below against huge values
+    if f1 < -1.0 or f0 > n:
         return 1, 0
+    # clamped before the int conversion, which overflows for a tiny ray step (the indices after
+    # the clamp below are the same)
+    f0 = max(f0, -1.0)
+    f1 = min(f1, float(n))
     k0 = int(math.ceil(f0)) - 1
     k1 = int(math.floor(f1)) + 1
     if k0 < 0:

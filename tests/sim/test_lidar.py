@@ -401,3 +401,12 @@ def test_lidar_points():
     batched = lidar_points(np.zeros((2, 3, 2)), np.zeros((2, 3)), np.ones((2, 3, 23)), angles)
     assert batched.shape == (2, 3, 23, 2)
     np.testing.assert_allclose(batched[1, 2, :, 0], np.cos(angles))
+
+
+def test_rays_a_hair_apart_still_see_what_is_ahead():
+    """A ray step of 1e-52 rad makes the culling window's ray indices overflow an int unless
+    clamped first (found by the random-scene test)."""
+    origin, yaw = np.array([[[-1.0, 0.0]]]), np.zeros((1, 1))
+    circles, valid = np.array([[[0.0, 0.0, 0.3]]]), np.ones((1, 1), bool)
+    out = run_scan(origin, yaw, circles, valid, np.array([-1]), np.zeros((1, 0, 4)), np.array([0.0, 1e-52]), 1.0)
+    np.testing.assert_allclose(out[0, 0], [0.7, 0.7])
