@@ -358,6 +358,11 @@ class SandboxGui:
                 hint="Plan a path on the static map for every robot, which steers at a waypoint along it (restarts the episode)",
             )  # fmt: skip
             self.waypoints.on_update(self._waypoints_changed)
+            self.see_robots = gui.add_checkbox(
+                "Humans see robots", initial_value=sb.scenario.sim.human.see_robots,
+                hint="The crowd keeps away from robots as from each other (off in the paper's setting; restarts the episode, saved with the scenario)",
+            )  # fmt: skip
+            self.see_robots.on_update(self._see_robots_changed)
             self.waypoints_md = gui.add_markdown("")
             self.walls = gui.add_dropdown(
                 "Policy on scenes with walls", options=walls_options(cat.policy_names(), sb.walls_policy), initial_value=walls_value(sb.walls_policy),
@@ -454,6 +459,15 @@ class SandboxGui:
         except EditError as err:
             self.notify("error", f"global waypoints refused: {err}", e.client)
             self.waypoints.value = self.sb.waypoints
+
+    def _see_robots_changed(self, e) -> None:
+        if e.client is None:
+            return
+        try:
+            self.sb.set_humans_see_robots(bool(self.see_robots.value))
+        except EditError as err:
+            self.notify("error", f"humans see robots refused: {err}", e.client)
+            self.see_robots.value = self.sb.scenario.sim.human.see_robots
 
     def _walls_changed(self, e) -> None:
         if e.client is None:
@@ -584,6 +598,8 @@ class SandboxGui:
             self.reload.value = RELOAD_LABELS[sb.reload_mode]
         if self.waypoints.value != sb.waypoints:
             self.waypoints.value = sb.waypoints
+        if self.see_robots.value != sb.scenario.sim.human.see_robots:
+            self.see_robots.value = sb.scenario.sim.human.see_robots
         text = waypoints_text(sb.waypoints, s.path is not None, sb.planner_policy())
         if self.waypoints_md.content != text:
             self.waypoints_md.content = text

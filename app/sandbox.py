@@ -105,6 +105,12 @@ def with_planner_on(sc: Scenario) -> Scenario:
     return sc if sc.sim.planner.enabled else sc.with_planner(sc.sim.planner.model_copy(update={"enabled": True}))
 
 
+def with_humans_seeing_robots(sc: Scenario, on: bool) -> Scenario:
+    """``sc`` with its crowd keeping away from robots (``sim.human.see_robots``) or not."""
+    human = sc.sim.human.model_copy(update={"see_robots": bool(on)})
+    return sc.model_copy(update={"sim": sc.sim.model_copy(update={"human": human})})
+
+
 def policy_settings(cfg: SimConfig) -> SimConfig:
     """The simulator settings a policy depends on: all but the planner's (a policy steers at
     whatever goal its observation holds; the planner only decides which)."""
@@ -370,6 +376,21 @@ class Sandbox:
                 self.waypoints, self.sim = old
                 raise
             self._publish()
+
+    def set_humans_see_robots(self, on: bool) -> None:
+        """The "Humans see robots" toggle: the live scenario, and what "randomise" draws from,
+        with the crowd keeping away from robots or not (saved with the scenario). The episode
+        restarts paused with the same seed; nothing changes on an error."""
+        with self.lock:
+            if self.scenario.sim.human.see_robots == bool(on):
+                return
+            old = self.generation
+            self.generation = with_humans_seeing_robots(self.generation, on)
+            try:
+                self._swap_locked(with_humans_seeing_robots(self.scenario, on))
+            except Exception:
+                self.generation = old
+                raise
 
     def waypoints_on(self) -> bool:
         """Whether the simulator plans global waypoints now (the toggle, a policy or the scenario)."""
@@ -894,12 +915,12 @@ class Sandbox:
                     for k, (w, used) in enumerate(zip(walls, in_use(walls), strict=True)) if used
                 ],
                 metrics=self.metrics(), waypoints=self.sim.planner is not None, waypoints_requested=self.waypoints,
-                waypoints_policy=self.planner_policy(), walls_policy=self.walls_policy, auto_policy=self.auto_spec,
-                walls_note=self.walls_note,
+                waypoints_policy=self.planner_policy(), humans_see_robots=sc.sim.human.see_robots, walls_policy=self.walls_policy,
+                auto_policy=self.auto_spec, walls_note=self.walls_note,
             )  # fmt: skip
 
 
 __all__ = [
     "AUTO_POLICY", "RELOAD_MODES", "has_walls", "walls_policy_setting", "STATUS_TEXT", "RunVersion", "RunWatch", "Sandbox", "WorldSnapshot", "file_stamp", "load_run_policy",
-    "policy_settings", "sandbox_scenario", "sandbox_simulator", "with_planner_on",
+    "policy_settings", "sandbox_scenario", "sandbox_simulator", "with_humans_seeing_robots", "with_planner_on",
 ]  # fmt: skip

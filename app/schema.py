@@ -133,6 +133,7 @@ class WorldState(BaseModel):
     waypoints_policy: str | None = Field(
         None, description="The policy in use trained with global waypoints, which turns them on whatever the toggle says (None: none is)."
     )
+    humans_see_robots: bool = Field(False, description="The crowd keeps away from robots (the scenario's sim.human.see_robots).")
     walls_policy: str | None = Field(
         None, description="The setting: the automatic default where the scene has walls (a layout, polygons or boxes count); None: off."
     )

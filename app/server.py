@@ -111,6 +111,13 @@ class SettingsIn(_Body):
             " a change of the planner restarts the episode, paused, with the same seed."
         ),
     )
+    humans_see_robots: bool | None = Field(
+        None,
+        description=(
+            "The crowd keeps away from robots as from each other (the scenario's sim.human.see_robots; off in the paper's setting);"
+            " a change restarts the episode, paused, with the same seed, and is saved with the scenario."
+        ),
+    )
     walls_policy: str | None = Field(
         None, max_length=200,
         description=(
@@ -566,7 +573,7 @@ def create_app(
         return sb.world_state()
 
     @app.post(
-        "/api/sim/settings", summary="Playback speed, looping, selected robot, run policies' reload, global waypoints, the walls policy",
+        "/api/sim/settings", summary="Playback speed, looping, selected robot, run policies' reload, global waypoints, whether humans see robots, the walls policy",
         responses=errors(400, 422),
     )  # fmt: skip
     def settings(body: SettingsIn) -> WorldState:
@@ -586,6 +593,11 @@ def create_app(
                 sb.set_waypoints(body.waypoints)
             except EditError as e:  # the scenario cannot be drawn with the planner's margins
                 raise unprocessable(["body", "waypoints"], str(e)) from None
+        if body.humans_see_robots is not None:
+            try:
+                sb.set_humans_see_robots(body.humans_see_robots)
+            except EditError as e:
+                raise unprocessable(["body", "humans_see_robots"], str(e)) from None
         if body.walls_policy is not None:
             try:
                 sb.set_walls_policy(body.walls_policy)

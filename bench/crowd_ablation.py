@@ -3,11 +3,13 @@ taken out, and how fast the crowd itself moves.
 
 For each ``POLICY:SCENARIO`` prints success / collision / timeout (95% Wilson intervals) on the
 same episodes for the scenario as it is, without its fixed walkers (``humans.fixed``), without
-its randomly drawn humans (``humans.count``), without any human, and with one robot. Then the
-crowd's own flow with every robot standing still: the walkers' and the random humans' mean speed
-as a share of their preferred speed, in 5 s blocks of the episode. A share that falls and stays
-low is a jam of the crowd's own making (the humans do not see robots), which no policy can
-clear. Run::
+its randomly drawn humans (``humans.count``), without any human, with one robot, and with humans
+who see the robots (``sim.human.see_robots``). Then the crowd's own flow with every robot
+standing still: the walkers' and the random humans' mean speed as a share of their preferred
+speed, in 5 s blocks of the episode. A share that falls and stays low is a jam of the crowd's
+own making (the humans do not see robots), which no policy can clear. Last, how often the humans
+overlap one another (centres closer than two radii, what would be a collision for a robot): the
+share of humans that do so at least once in an episode, and the overlapping pairs per step. Run::
 
     python bench/crowd_ablation.py hamron_generalist_3r:doorway hamron_generalist_3r:dense_crowd
 """
@@ -37,23 +39,33 @@ def variants(sc: Scenario) -> dict[str, Scenario]:
         out["without any human"] = sc.model_copy(update={"humans": humans.model_copy(update={"count": 0, "fixed": []})})
     if sc.robots.count + len(sc.robots.fixed) > 1:
         out["with one robot"] = sc.model_copy(update={"robots": Robots(count=1)})
+    if not sc.sim.human.see_robots and (humans.count or humans.fixed):
+        seeing = sc.sim.human.model_copy(update={"see_robots": True})
+        out["with humans who see robots"] = sc.model_copy(update={"sim": sc.sim.model_copy(update={"human": seeing})})
     return {name: v.revalidate() for name, v in out.items()}
+
+
+def crowd_with_robots_standing(sc: Scenario, episodes: int, seed: int):
+    """The humans' states ``(env, positions [E, H, 2], velocities [E, H, 2])`` after each step of
+    one episode per environment, every robot standing still."""
+    env = VectorEnv(sc, num_envs=episodes, seed=seed, end_mode="remove")
+    env.reset()
+    still = np.zeros((episodes, env.num_robots, 2))
+    for _ in range(sc.sim.max_steps):
+        env.step(still)
+        yield env, env.state.human_pos, env.state.human_vel
 
 
 def crowd_flow(sc: Scenario, episodes: int, seed: int) -> dict[str, np.ndarray]:
     """Mean speed over preferred speed of the moving humans, per block of ``BLOCK_S``, with the
     robots standing still: ``{"walkers": [blocks], "random humans": [blocks]}`` (a group the
     scenario lacks, or one that stands still, is left out)."""
-    env = VectorEnv(sc, num_envs=episodes, seed=seed, end_mode="remove")
-    env.reset()
     steps = sc.sim.max_steps
     per_block = max(1, round(BLOCK_S / sc.sim.dt))
-    share = np.empty((steps, episodes, env.state.human_pos.shape[1]))
-    still = np.zeros((episodes, env.num_robots, 2))
-    for t in range(steps):
-        env.step(still)
-        speed = np.linalg.norm(env.state.human_vel, axis=-1)
-        share[t] = speed / np.maximum(env.state.human_speed, 1e-9)
+    share = []
+    for env, _, vel in crowd_with_robots_standing(sc, episodes, seed):
+        share.append(np.linalg.norm(vel, axis=-1) / np.maximum(env.state.human_speed, 1e-9))
+    share = np.stack(share)  # [steps, E, H]
     moving = env.state.human_speed[0] > 0  # [H]: humans that walk at all
     walkers = np.arange(share.shape[2]) < len(sc.humans.fixed)  # the fixed humans come first
     n_blocks = steps // per_block
@@ -63,6 +75,24 @@ def crowd_flow(sc: Scenario, episodes: int, seed: int) -> dict[str, np.ndarray]:
         if sel.any():
             out[name] = share[: n_blocks * per_block, :, sel].reshape(n_blocks, -1).mean(axis=1)
     return out
+
+
+def human_overlaps(sc: Scenario, episodes: int, seed: int) -> tuple[float, float]:
+    """How much the humans overlap one another, robots standing: the share of humans whose body
+    overlaps another's at least once in the episode, and the mean number of overlapping pairs
+    per step."""
+    touch = 2 * sc.sim.human.radius
+    ever, pairs, steps = None, 0, 0
+    for _, pos, _ in crowd_with_robots_standing(sc, episodes, seed):
+        d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)  # [E, H, H]
+        close = d < touch
+        close[:, np.arange(d.shape[1]), np.arange(d.shape[1])] = False
+        ever = close.any(2) if ever is None else ever | close.any(2)
+        pairs += close.sum() / 2
+        steps += 1
+    if ever is None or ever.size == 0:
+        return 0.0, 0.0
+    return float(ever.mean()), float(pairs / (steps * len(pos)))
 
 
 def main() -> None:
@@ -77,6 +107,8 @@ def main() -> None:
         for name, blocks in crowd_flow(sc, args.episodes, args.seed).items():
             shares = ", ".join(f"{b:.2f}" for b in blocks)
             print(f"  {name}' speed / preferred speed, robots standing, per {BLOCK_S:g} s: {shares}")
+        ever, pairs = human_overlaps(sc, args.episodes, args.seed)
+        print(f"  humans overlapping another, robots standing: {ever:.2f} of them in an episode, {pairs:.2f} pairs per step")
 
 
 if __name__ == "__main__":

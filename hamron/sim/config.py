@@ -54,6 +54,11 @@ class HumanConfig(_Strict):
     radius: float = Field(0.3, gt=0, le=10, description="Human body radius (m).")
     pref_speed: float = Field(1.0, ge=0, le=MAX_SPEED, description="Preferred walking speed (m/s).")
     goal_tolerance: float = Field(0.3, gt=0, le=MAX_LENGTH, description="A human within this distance of its goal gets a new goal (m).")
+    see_robots: bool = Field(
+        False,
+        description="Humans keep away from robots as they do from each other (the social force's repulsion, "
+        "from each robot's position and velocity). Off in the paper's setting: the crowd does not see the robots.",
+    )
     social_force: SocialForceConfig = Field(default_factory=SocialForceConfig)
 
 

@@ -410,16 +410,8 @@ class Simulator:
         # 1. Velocities: robots' clipped commands in the world frame; humans' social force.
         v = np.empty((E, R, 2))
         robot_velocity(act, st.robot_yaw, st.robot_speed, active, v)
-        hv = np.empty_like(st.human_vel)
-        crowd = Crowd.pack(
-            pos=st.human_pos,
-            vel=st.human_vel,
-            goal=st.human_goal,
-            pref_speed=st.human_speed,
-            active=self.human_active[:E],
-        )
         surroundings = Surroundings.pack(obstacles=st.obstacles, segments=st.walls, polygons=self.polygon_offsets)
-        social_force_velocity(crowd, surroundings, self.sf_params, dt, hv)
+        hv = self._crowd_velocity(st, active, surroundings)
         rdisp, hdisp = v * dt, hv * dt
 
         # 2. Swept collisions over the step: robots against every other body, all moving.
@@ -508,6 +500,30 @@ class Simulator:
             outcome=outcome, ep_steps=ep_steps, ep_length=ep_length, ep_intrusions=ep_intrusions,
             ep_intrusions_pred=ep_intrusions_pred, reset_agents=reset_agents, env_done=env_done, final_obs=final_obs,
         )  # fmt: skip
+
+    def _crowd_velocity(self, st: State, robots_active: np.ndarray, surroundings: Surroundings) -> np.ndarray:
+        """The humans' new velocities ``[E, H, 2]`` (social force). With ``human.see_robots`` the
+        robots join the crowd the model sees as members who stand (preferred speed 0, so their own
+        output is dropped) but repel: each at its position, its step along its current velocity."""
+        E, H = st.human_pos.shape[:2]
+        if not self.cfg.human.see_robots:
+            crowd = Crowd.pack(
+                pos=st.human_pos, vel=st.human_vel, goal=st.human_goal, pref_speed=st.human_speed, active=self.human_active[:E]
+            )
+            hv = np.empty_like(st.human_vel)
+            social_force_velocity(crowd, surroundings, self.sf_params, self.cfg.dt, hv)
+            return hv
+        vel = np.concatenate([st.human_vel, st.robot_vel], 1)
+        crowd = Crowd.pack(
+            pos=np.concatenate([st.human_pos, st.robot_pos], 1),
+            vel=vel,
+            goal=np.concatenate([st.human_goal, st.robot_pos + st.robot_vel], 1),  # heading: the velocity
+            pref_speed=np.concatenate([st.human_speed, np.zeros(robots_active.shape)], 1),
+            active=np.concatenate([self.human_active[:E], robots_active], 1),
+        )
+        out = np.empty_like(vel)
+        social_force_velocity(crowd, surroundings, self.sf_params, self.cfg.dt, out)
+        return np.ascontiguousarray(out[:, :H])
 
     def _respawn(self, st: State, which: np.ndarray, rng: np.random.Generator) -> None:
         """New start and goal for robots that finished (fixed robots: their own).

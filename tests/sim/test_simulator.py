@@ -121,6 +121,28 @@ def test_prediction_reward_equals_equation_2():
     assert nonzero >= 1  # the case exercised the penalty
 
 
+@pytest.mark.parametrize("see_robots", [False, True])
+def test_humans_see_robots_only_when_the_scenario_says_so(see_robots):
+    # A human walks past a standing robot 0.5 m off its line: bodies of 0.3 m touch below 0.6.
+    sc = make_scenario(
+        robots=[((0.0, 0.5), (0.0, 5.5))], humans=[((-4.0, 0.0), (4.0, 0.0))], human={"see_robots": see_robots},
+        end_mode="remove",
+    )
+    sim = Simulator(sc, 1, auto_reset=False)
+    rng = np.random.default_rng(0)
+    st, _ = sim.reset(rng)
+    gaps, outcomes = [], []
+    for _ in range(30):
+        st, out = sim.step(st, np.zeros((1, 1, 2)), rng)
+        gaps.append(np.linalg.norm(st.human_pos[0, 0] - st.robot_pos[0, 0]))
+        outcomes.append(int(out.outcome[0, 0]))
+    if see_robots:  # the robot repels it as a human would: it swerves and passes clear
+        assert min(gaps) > 0.6 and COLLISION_HUMAN not in outcomes and st.human_pos[0, 0, 1] < -0.05
+    else:  # the paper's setting: the crowd does not see robots; it walks straight into this one
+        assert min(gaps) < 0.51 and COLLISION_HUMAN in outcomes and abs(st.human_pos[0, 0, 1]) < 1e-9
+    assert st.human_pos[0, 0, 0] > 2.5  # either way it walks on toward its goal
+
+
 def test_terminated_and_truncated_kept_apart_and_timeouts():
     sc = make_scenario(robots=[((-4.0, 0.0), (4.0, 0.0))], max_steps=5)
     _, _, outs = run(sc, [np.zeros(2)] * 5)
