@@ -3,13 +3,15 @@ taken out, and how fast the crowd itself moves.
 
 For each ``POLICY:SCENARIO`` prints success / collision / timeout (95% Wilson intervals) on the
 same episodes for the scenario as it is, without its fixed walkers (``humans.fixed``), without
-its randomly drawn humans (``humans.count``), without any human, with one robot, and with humans
-who see the robots (``sim.human.see_robots``). Then the crowd's own flow with every robot
+its randomly drawn humans (``humans.count``), without any human, with one robot, with humans who
+see the robots (``sim.human.see_robots``), and with humans who see them and keep apart (the
+social force's V0 at 10 instead of 2.1). Then the crowd's own flow with every robot
 standing still: the walkers' and the random humans' mean speed as a share of their preferred
 speed, in 5 s blocks of the episode. A share that falls and stays low is a jam of the crowd's
 own making (the humans do not see robots), which no policy can clear. Last, how often the humans
 overlap one another (centres closer than two radii, what would be a collision for a robot): the
-share of humans that do so at least once in an episode, and the overlapping pairs per step. Run::
+share of humans that do so at least once in an episode, and the overlapping pairs per step, with
+the scenario's V0 and with 10. Run::
 
     python bench/crowd_ablation.py hamron_generalist_3r:doorway hamron_generalist_3r:dense_crowd
 """
@@ -25,6 +27,15 @@ from hamron.sim.env import VectorEnv
 from hamron.sim.scenario import Robots, Scenario, load_scenario
 
 BLOCK_S = 5.0  # s: the crowd's flow is averaged over blocks of this length
+FIRM_V0 = 10.0  # m^2/s^2: a repulsion at which humans keep apart (CrowdNav's social-force policy's V0)
+
+
+def with_crowd(sc: Scenario, see_robots: bool, v0: float | None = None) -> Scenario:
+    """``sc`` with its humans seeing robots or not, and with the social force's V0 if given."""
+    human = sc.sim.human
+    force = human.social_force if v0 is None else human.social_force.model_copy(update={"v0": v0})
+    human = human.model_copy(update={"see_robots": see_robots, "social_force": force})
+    return sc.model_copy(update={"sim": sc.sim.model_copy(update={"human": human})})
 
 
 def variants(sc: Scenario) -> dict[str, Scenario]:
@@ -39,9 +50,10 @@ def variants(sc: Scenario) -> dict[str, Scenario]:
         out["without any human"] = sc.model_copy(update={"humans": humans.model_copy(update={"count": 0, "fixed": []})})
     if sc.robots.count + len(sc.robots.fixed) > 1:
         out["with one robot"] = sc.model_copy(update={"robots": Robots(count=1)})
-    if not sc.sim.human.see_robots and (humans.count or humans.fixed):
-        seeing = sc.sim.human.model_copy(update={"see_robots": True})
-        out["with humans who see robots"] = sc.model_copy(update={"sim": sc.sim.model_copy(update={"human": seeing})})
+    if humans.count or humans.fixed:
+        if not sc.sim.human.see_robots:
+            out["with humans who see robots"] = with_crowd(sc, see_robots=True)
+        out[f"... and keep apart (V0 = {FIRM_V0:g})"] = with_crowd(sc, see_robots=True, v0=FIRM_V0)
     return {name: v.revalidate() for name, v in out.items()}
 
 
@@ -107,8 +119,9 @@ def main() -> None:
         for name, blocks in crowd_flow(sc, args.episodes, args.seed).items():
             shares = ", ".join(f"{b:.2f}" for b in blocks)
             print(f"  {name}' speed / preferred speed, robots standing, per {BLOCK_S:g} s: {shares}")
-        ever, pairs = human_overlaps(sc, args.episodes, args.seed)
-        print(f"  humans overlapping another, robots standing: {ever:.2f} of them in an episode, {pairs:.2f} pairs per step")
+        for label, crowd in (("", sc), (f" (V0 = {FIRM_V0:g})", with_crowd(sc, sc.sim.human.see_robots, FIRM_V0))):
+            ever, pairs = human_overlaps(crowd, args.episodes, args.seed)
+            print(f"  humans overlapping another{label}, robots standing: {ever:.2f} of them in an episode, {pairs:.2f} pairs per step")
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ def test_each_variant_takes_out_one_part_of_the_crowd_and_keeps_the_rest():
     v = crowd_ablation.variants(sc)
     assert list(v) == [
         "as it is", "without the fixed walkers", "without the random humans", "without any human", "with one robot",
-        "with humans who see robots",
+        "with humans who see robots", "... and keep apart (V0 = 10)",
     ]  # fmt: skip
     assert v["as it is"] == sc
     assert v["without the fixed walkers"].humans.fixed == [] and v["without the fixed walkers"].humans.count == sc.humans.count
@@ -32,9 +32,11 @@ def test_each_variant_takes_out_one_part_of_the_crowd_and_keeps_the_rest():
     assert one.robots.count + len(one.robots.fixed) == 1 and one.walls == sc.walls and one.humans == sc.humans
     seeing = v["with humans who see robots"]
     assert seeing.sim.human.see_robots and seeing.model_copy(update={"sim": sc.sim}) == sc  # that setting alone
+    firm = v["... and keep apart (V0 = 10)"].sim.human
+    assert firm.see_robots and firm.social_force.v0 == 10.0 and firm.social_force.sigma == sc.sim.human.social_force.sigma
     # a scene without walkers offers no walker variant
     assert list(crowd_ablation.variants(load_scenario("paper_default"))) == [
-        "as it is", "without the random humans", "with one robot", "with humans who see robots",
+        "as it is", "without the random humans", "with one robot", "with humans who see robots", "... and keep apart (V0 = 10)",
     ]  # fmt: skip
 
 
