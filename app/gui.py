@@ -452,22 +452,20 @@ class SandboxGui:
             self.notify("info", f"saved {rec.path.name} ({rec.frames} frames)", client)
 
     def _waypoints_changed(self, e) -> None:
-        if e.client is None:
-            return
-        try:
-            self.sb.set_waypoints(bool(self.waypoints.value))
-        except EditError as err:
-            self.notify("error", f"global waypoints refused: {err}", e.client)
-            self.waypoints.value = self.sb.waypoints
+        self._toggled(e, self.waypoints, self.sb.set_waypoints, lambda: self.sb.waypoints, "global waypoints")
 
     def _see_robots_changed(self, e) -> None:
+        self._toggled(e, self.see_robots, self.sb.set_humans_see_robots, lambda: self.sb.scenario.sim.human.see_robots, "humans see robots")
+
+    def _toggled(self, e, box, apply, current, what: str) -> None:
+        """A sandbox setting's checkbox changed: apply it, or say why not and show the setting as it stays."""
         if e.client is None:
             return
         try:
-            self.sb.set_humans_see_robots(bool(self.see_robots.value))
+            apply(bool(box.value))
         except EditError as err:
-            self.notify("error", f"humans see robots refused: {err}", e.client)
-            self.see_robots.value = self.sb.scenario.sim.human.see_robots
+            self.notify("error", f"{what} refused: {err}", e.client)
+            box.value = current()
 
     def _walls_changed(self, e) -> None:
         if e.client is None:

@@ -55,3 +55,27 @@ def test_a_scenario_file_that_says_so_loads_with_the_toggle_on(make_client, scen
     r = c.post("/api/sim/settings", json={"humans_see_robots": "maybe"})
     assert r.status_code == 422 and "humans_see_robots" in r.text  # refused by name, nothing changed
     assert sb.sim.cfg.human.see_robots
+
+
+def test_the_checkbox_applies_the_setting_or_says_why_not(make_client, monkeypatch):
+    from types import SimpleNamespace
+
+    from hamron_app.editor import EditError
+
+    c = make_client("paper_default", policy="orca")
+    sb, gui = c.app.state.sandbox, c.app.state.gui
+    said = []
+    monkeypatch.setattr(gui, "notify", lambda level, text, client=None: said.append((level, text)))
+    browser = SimpleNamespace(client=object())  # what a click in a browser sends
+    gui.see_robots.value = True
+    gui._see_robots_changed(browser)
+    assert sb.sim.cfg.human.see_robots and not said
+
+    def refuse(on):
+        raise EditError("no draw of this scenario")
+
+    monkeypatch.setattr(sb, "set_humans_see_robots", refuse)
+    gui.see_robots.value = False
+    gui._see_robots_changed(browser)
+    assert said == [("error", "humans see robots refused: no draw of this scenario")]
+    assert gui.see_robots.value and sb.sim.cfg.human.see_robots  # the box shows the setting as it stays
