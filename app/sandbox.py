@@ -105,12 +105,6 @@ def with_planner_on(sc: Scenario) -> Scenario:
     return sc if sc.sim.planner.enabled else sc.with_planner(sc.sim.planner.model_copy(update={"enabled": True}))
 
 
-def with_humans_seeing_robots(sc: Scenario, on: bool) -> Scenario:
-    """``sc`` with its crowd keeping away from robots (``sim.human.see_robots``) or not."""
-    human = sc.sim.human.model_copy(update={"see_robots": bool(on)})
-    return sc.model_copy(update={"sim": sc.sim.model_copy(update={"human": human})})
-
-
 def policy_settings(cfg: SimConfig) -> SimConfig:
     """The simulator settings a policy depends on: all but the planner's (a policy steers at
     whatever goal its observation holds; the planner only decides which)."""
@@ -385,9 +379,9 @@ class Sandbox:
             if self.scenario.sim.human.see_robots == bool(on):
                 return
             old = self.generation
-            self.generation = with_humans_seeing_robots(self.generation, on)
+            self.generation = self.generation.with_crowd(see_robots=on)
             try:
-                self._swap_locked(with_humans_seeing_robots(self.scenario, on))
+                self._swap_locked(self.scenario.with_crowd(see_robots=on))
             except Exception:
                 self.generation = old
                 raise
@@ -922,5 +916,5 @@ class Sandbox:
 
 __all__ = [
     "AUTO_POLICY", "RELOAD_MODES", "has_walls", "walls_policy_setting", "STATUS_TEXT", "RunVersion", "RunWatch", "Sandbox", "WorldSnapshot", "file_stamp", "load_run_policy",
-    "policy_settings", "sandbox_scenario", "sandbox_simulator", "with_humans_seeing_robots", "with_planner_on",
+    "policy_settings", "sandbox_scenario", "sandbox_simulator", "with_planner_on",
 ]  # fmt: skip

@@ -30,14 +30,6 @@ BLOCK_S = 5.0  # s: the crowd's flow is averaged over blocks of this length
 FIRM_V0 = 10.0  # m^2/s^2: a repulsion at which humans keep apart (CrowdNav's social-force policy's V0)
 
 
-def with_crowd(sc: Scenario, see_robots: bool, v0: float | None = None) -> Scenario:
-    """``sc`` with its humans seeing robots or not, and with the social force's V0 if given."""
-    human = sc.sim.human
-    force = human.social_force if v0 is None else human.social_force.model_copy(update={"v0": v0})
-    human = human.model_copy(update={"see_robots": see_robots, "social_force": force})
-    return sc.model_copy(update={"sim": sc.sim.model_copy(update={"human": human})})
-
-
 def variants(sc: Scenario) -> dict[str, Scenario]:
     """The scenario as it is and with parts of its crowd (or all robots but one) taken out."""
     humans = sc.humans
@@ -52,8 +44,8 @@ def variants(sc: Scenario) -> dict[str, Scenario]:
         out["with one robot"] = sc.model_copy(update={"robots": Robots(count=1)})
     if humans.count or humans.fixed:
         if not sc.sim.human.see_robots:
-            out["with humans who see robots"] = with_crowd(sc, see_robots=True)
-        out[f"... and keep apart (V0 = {FIRM_V0:g})"] = with_crowd(sc, see_robots=True, v0=FIRM_V0)
+            out["with humans who see robots"] = sc.with_crowd(see_robots=True)
+        out[f"... and keep apart (V0 = {FIRM_V0:g})"] = sc.with_crowd(see_robots=True, v0=FIRM_V0)
     return {name: v.revalidate() for name, v in out.items()}
 
 
@@ -119,7 +111,7 @@ def main() -> None:
         for name, blocks in crowd_flow(sc, args.episodes, args.seed).items():
             shares = ", ".join(f"{b:.2f}" for b in blocks)
             print(f"  {name}' speed / preferred speed, robots standing, per {BLOCK_S:g} s: {shares}")
-        for label, crowd in (("", sc), (f" (V0 = {FIRM_V0:g})", with_crowd(sc, sc.sim.human.see_robots, FIRM_V0))):
+        for label, crowd in (("", sc), (f" (V0 = {FIRM_V0:g})", sc.with_crowd(v0=FIRM_V0))):
             ever, pairs = human_overlaps(crowd, args.episodes, args.seed)
             print(f"  humans overlapping another{label}, robots standing: {ever:.2f} of them in an episode, {pairs:.2f} pairs per step")
 

@@ -340,6 +340,16 @@ class Scenario(_Strict):
         """The same scenario with these global-planner settings (``SimConfig.planner``)."""
         return self.model_copy(update={"sim": self.sim.model_copy(update={"planner": planner})})
 
+    def with_crowd(self, see_robots: bool | None = None, v0: float | None = None) -> Scenario:
+        """The same scenario with its humans seeing robots or not (``sim.human.see_robots``) and
+        with the social force's repulsion strength ``v0``; None keeps the scenario's own."""
+        human = self.sim.human
+        if v0 is not None:
+            human = human.model_copy(update={"social_force": human.social_force.model_copy(update={"v0": v0})})
+        if see_robots is not None:
+            human = human.model_copy(update={"see_robots": bool(see_robots)})
+        return self.model_copy(update={"sim": self.sim.model_copy(update={"human": human})})
+
     def revalidate(self) -> Scenario:
         return Scenario.model_validate(self.model_dump())
 

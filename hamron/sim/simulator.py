@@ -506,24 +506,16 @@ class Simulator:
         robots join the crowd the model sees as members who stand (preferred speed 0, so their own
         output is dropped) but repel: each at its position, its step along its current velocity."""
         E, H = st.human_pos.shape[:2]
-        if not self.cfg.human.see_robots:
-            crowd = Crowd.pack(
-                pos=st.human_pos, vel=st.human_vel, goal=st.human_goal, pref_speed=st.human_speed, active=self.human_active[:E]
-            )
-            hv = np.empty_like(st.human_vel)
-            social_force_velocity(crowd, surroundings, self.sf_params, self.cfg.dt, hv)
-            return hv
-        vel = np.concatenate([st.human_vel, st.robot_vel], 1)
-        crowd = Crowd.pack(
-            pos=np.concatenate([st.human_pos, st.robot_pos], 1),
-            vel=vel,
-            goal=np.concatenate([st.human_goal, st.robot_pos + st.robot_vel], 1),  # heading: the velocity
-            pref_speed=np.concatenate([st.human_speed, np.zeros(robots_active.shape)], 1),
-            active=np.concatenate([self.human_active[:E], robots_active], 1),
-        )
+        pos, vel, goal, speed, act = st.human_pos, st.human_vel, st.human_goal, st.human_speed, self.human_active[:E]
+        if self.cfg.human.see_robots:
+            pos = np.concatenate([pos, st.robot_pos], 1)
+            vel = np.concatenate([vel, st.robot_vel], 1)
+            goal = np.concatenate([goal, st.robot_pos + st.robot_vel], 1)  # heading: the velocity
+            speed = np.concatenate([speed, np.zeros(robots_active.shape)], 1)
+            act = np.concatenate([act, robots_active], 1)
         out = np.empty_like(vel)
-        social_force_velocity(crowd, surroundings, self.sf_params, self.cfg.dt, out)
-        return np.ascontiguousarray(out[:, :H])
+        social_force_velocity(Crowd.pack(pos=pos, vel=vel, goal=goal, pref_speed=speed, active=act), surroundings, self.sf_params, self.cfg.dt, out)
+        return out if out.shape[1] == H else np.ascontiguousarray(out[:, :H])
 
     def _respawn(self, st: State, which: np.ndarray, rng: np.random.Generator) -> None:
         """New start and goal for robots that finished (fixed robots: their own).
