@@ -78,7 +78,7 @@ class Timed:
         c = tr.cfg
         print(
             f"{label}: {tr.R} robots x {tr.E} envs, T={c.rollout_steps}, epochs={c.update_epochs} x {c.num_minibatches} minibatches,"
-            f" {c.precision}, workers={c.workers} x threads={c.threads}, torch.compile: {c.compile}; {tr.net.num_parameters():,} parameters"
+            f" {tr.precision} (precision {c.precision}), workers={c.workers} x threads={c.threads}, torch.compile: {c.compile}; {tr.net.num_parameters():,} parameters"
         )
         print(f"  warm-up update (compilation included): {self.t_warmup:.1f} s")
         print(f"  rollout (simulate + infer): {self.steps / self.t_col:,.0f} robot-steps/s   update: {self.steps / self.t_up:,.0f} robot-steps/s")

@@ -80,8 +80,8 @@ def add_train_parser(sub) -> None:
     p.add_argument("--run", type=check_run_dir, required=True, help="run folder, e.g. runs/NAME")
     p.add_argument(
         "--resume", action="store_true",
-        help="continue the run in --run from its last checkpoint; of the training settings only --steps,"
-        " --checkpoint-every, --eval-every, --log-every, --snapshot-every, --threads and --compile may change (others must repeat the saved value)",
+        help="continue the run in --run from its last checkpoint; of the training settings only"
+        f" {', '.join(sorted(flag_of(f) for f in CHANGEABLE_ON_RESUME))} may change (others must repeat the saved value)",
     )  # fmt: skip
     p.add_argument("--steps", type=parse_steps, default=None, help="training budget in robot-steps (e.g. 10M)")
     p.add_argument("--rerun-connect", default=None, help="also stream to a running Rerun viewer at this gRPC URL")
@@ -156,7 +156,7 @@ def cmd_train(args) -> int:
         rec_id = (run / "recording_id").read_text().strip()
         recorder = TrainRecorder(run / "train.rrd", rec_id, resume=True, **rec_kwargs)
         trainer = Trainer.from_checkpoint(run, changes=given, recorder=recorder)
-        print(f"resuming {run} at step {trainer.global_step:,} (update {trainer.update})")
+        print(f"resuming {run} at step {trainer.global_step:,} (update {trainer.update}), updated in {trainer.precision}")
     else:
         if ckpt.exists():
             print(f"hamron train: error: {run} already holds a run; pass --resume or choose another --run", file=sys.stderr)
@@ -175,7 +175,7 @@ def cmd_train(args) -> int:
         print(
             f"training {what} with {trainer.R} robots x {cfg.num_envs} envs"
             f"{f' in {cfg.workers} processes' if cfg.workers > 1 else ''} for {cfg.total_steps:,} robot-steps;"
-            f" network {trainer.net.num_parameters():,} parameters; run folder {run}"
+            f" network {trainer.net.num_parameters():,} parameters, updated in {trainer.precision}; run folder {run}"
         )
     failure: Exception | None = None
     try:

@@ -79,8 +79,9 @@ class TrainConfig(BaseModel):
     target_kl: float | None = Field(None, description="Stop an update's epochs early past this approx-KL (None: never).")
     norm_adv: bool = Field(True, description="Normalise advantages per minibatch.")
     reward_scale: float = Field(1.0, gt=0, description="Rewards are multiplied by this before learning.")
-    precision: Literal["float32", "bfloat16"] = Field(
-        "bfloat16", description="Autocast dtype of the update's forward pass on the CPU (bfloat16 is faster on CPUs with AMX; docs/training.md, Speed)."
+    precision: Literal["auto", "float32", "bfloat16"] = Field(
+        "auto",
+        description="Autocast dtype of the update's forward pass; auto: bfloat16 where the hardware computes it natively (a CPU with AMX or AVX512-BF16, a CUDA device that supports it), float32 elsewhere, where bfloat16 is emulated and the update ran 8.5x slower (docs/training.md, Speed).",
     )
 
     compile: Literal["none", "inference", "update", "both"] = Field(
@@ -121,12 +122,15 @@ class TrainConfig(BaseModel):
         return self
 
 
-# The settings a resumed run may change: when it stops, saves and records, and how many threads
-# it runs on, and what it compiles. None of them changes what one update computes from the
-# checkpoint (the step budget does re-time the learning-rate annealing, as a longer run would;
-# another thread count or compile setting gives other rounding, so the run is no longer
-# bit-identical to an uninterrupted one).
-CHANGEABLE_ON_RESUME = frozenset({"total_steps", "checkpoint_every", "eval_every", "log_every", "snapshot_every", "threads", "compile"})
+# The settings a resumed run may change: when it stops, saves and records, how many threads it
+# runs on, what it compiles and the update's autocast dtype (a run resumed on a machine without
+# native bfloat16 may switch to float32). None of them changes what one update computes from
+# the checkpoint beyond rounding (the step budget does re-time the learning-rate annealing, as a
+# longer run would; another thread count, compile or precision setting gives other rounding, so
+# the run is no longer bit-identical to an uninterrupted one).
+CHANGEABLE_ON_RESUME = frozenset(
+    {"total_steps", "checkpoint_every", "eval_every", "log_every", "snapshot_every", "threads", "compile", "precision"}
+)
 
 
 class ResumeConflict(ValueError):

@@ -67,6 +67,25 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def native_bfloat16(device: torch.device) -> bool:
+    """Whether ``device`` computes bfloat16 matrix products in hardware: a CUDA device that
+    supports bfloat16, or a CPU with AMX tiles or AVX512-BF16. Elsewhere oneDNN emulates them,
+    and a bfloat16 update ran 8.5x slower than float32 on an AVX2-only CPU (docs/training.md,
+    Speed). torch exposes the CPU's features only as private helpers; without them, say no."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    probes = (getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+    return any(probe is not None and probe() for probe in probes)
+
+
+def resolve_precision(name: str, device: torch.device) -> str:
+    """``TrainConfig.precision`` as the update runs it: ``auto`` -> bfloat16 where the device
+    has it natively, float32 elsewhere; the other values as they are."""
+    if name == "auto":
+        return "bfloat16" if native_bfloat16(device) else "float32"
+    return name
+
+
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, next_value: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Generalised advantage estimation over ``[T, B]``.
 
@@ -149,13 +168,15 @@ def ppo_loss(
 LossFn = Callable[[torch.nn.Module, dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor]]]
 
 
-def make_minibatch_loss(cfg: TrainConfig, device_type: str) -> LossFn:
+def make_minibatch_loss(cfg: TrainConfig, device: torch.device) -> LossFn:
     """The update's loss of one minibatch, ``loss_fn(net, d, h0) -> (loss, stats)``: the
     network's forward pass over the minibatch's GRU sequences (``d``: the rollout's buffers,
     advantages ``adv`` and returns ``ret``, each ``[L, n, ...]``; ``h0 [n, H]``) under the
-    configured autocast, then :func:`ppo_loss`. The settings are bound as Python constants, so
-    that ``torch.compile`` can trace the whole function into one graph (forward and backward)."""
-    bf16 = cfg.precision == "bfloat16"
+    configured autocast (:func:`resolve_precision` on ``device``), then :func:`ppo_loss`. The
+    settings are bound as Python constants, so that ``torch.compile`` can trace the whole
+    function into one graph (forward and backward)."""
+    bf16 = resolve_precision(cfg.precision, device) == "bfloat16"
+    device_type = device.type
     coefs = dict(
         clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, norm_adv=cfg.norm_adv, clip_vloss=cfg.clip_vloss
     )
@@ -307,10 +328,11 @@ class Trainer:
             where = f"the checkpoint {cfg.init_from!r} holds" if initial is not None else "the network config given is"
             raise ValueError(f"arch: the run trains {cfg.arch!r}, {where} {architecture_of(self.net_config)!r}'s")
         self.net = build_network(self.net_config).to(self.device)
+        self.precision = resolve_precision(cfg.precision, self.device)  # the update's autocast dtype
         if initial is not None:  # TrainConfig.init_from: fine-tune its weights
             self.net.load_state_dict(initial["model"])
         self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=1e-5)
-        loss_fn = make_minibatch_loss(cfg, self.device.type)
+        loss_fn = make_minibatch_loss(cfg, self.device)
         self._loss_fn = torch.compile(loss_fn, dynamic=False) if cfg.compile in ("update", "both") else loss_fn
         # Only the rollout's per-step call, whose batch is always B agents: the bootstrap calls
         # have other shapes and would recompile.

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from hamron.train.config import TrainConfig
-from hamron.train.ppo import Trainer, make_minibatch_loss
+from hamron.train.config import ResumeConflict, TrainConfig, resume_config
+from hamron.train.ppo import Trainer, make_minibatch_loss, native_bfloat16, resolve_precision
 from tests.helpers import make_scenario
 
 
@@ -101,7 +101,7 @@ def test_compiled_update_loss_and_gradients_match_eager(tmp_path, precision, tol
     trainer = Trainer(cfg, tmp_path / "a", scenario=small_scenario())
     trainer.net.train()
     d, h0 = minibatch(trainer, cfg.chunk_len)
-    loss_fn = make_minibatch_loss(cfg, "cpu")
+    loss_fn = make_minibatch_loss(cfg, torch.device("cpu"))
     le, se, ge = loss_and_grads(trainer.net, loss_fn, d, h0)
     lc, sc, gc = loss_and_grads(trainer.net, torch.compile(loss_fn, dynamic=False), d, h0)
     # Measured on this test's data: float32 loss 7e-8 relative, gradients 1.3e-7 of the largest
@@ -124,3 +124,33 @@ def test_trainer_with_compiled_update_learns_like_the_eager_one(tmp_path):
     for k in ("losses/policy_loss", "losses/value_loss", "losses/grad_norm"):
         assert np.isfinite(sc[k])
         np.testing.assert_allclose(sc[k], se[k], rtol=1e-3, err_msg=k)  # measured: 1.5e-5 at most
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_auto_precision_is_bfloat16_only_where_the_cpu_has_it_natively(tmp_path, monkeypatch, native):
+    # Both of torch's CPU feature probes report the answer under test.
+    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        monkeypatch.setattr(torch.cpu, probe, lambda: native)
+    cpu = torch.device("cpu")
+    assert native_bfloat16(cpu) is native
+    expected = "bfloat16" if native else "float32"
+    assert resolve_precision("auto", cpu) == expected
+    for explicit in ("float32", "bfloat16"):
+        assert resolve_precision(explicit, cpu) == explicit  # a choice made is kept on any CPU
+    auto = Trainer(small_config(), tmp_path / "a", scenario=small_scenario())
+    assert auto.cfg.precision == "auto" and auto.precision == expected
+    # The update's loss under auto is the resolved precision's, to the bit, and not the other's.
+    auto.net.train()
+    d, h0 = minibatch(auto, auto.cfg.chunk_len)
+    cpu_loss = lambda precision: make_minibatch_loss(small_config(precision=precision), cpu)(auto.net, d, h0)[0]  # noqa: E731
+    other = "float32" if native else "bfloat16"
+    with torch.no_grad():
+        assert torch.equal(cpu_loss("auto"), cpu_loss(expected))
+        assert not torch.equal(cpu_loss("auto"), cpu_loss(other))
+
+
+def test_a_resumed_run_may_change_its_precision():
+    saved = small_config(precision="bfloat16")
+    assert resume_config(saved, {"precision": "float32"}).precision == "float32"
+    with pytest.raises(ResumeConflict, match="learning_rate"):
+        resume_config(saved, {"precision": "float32", "learning_rate": 1e-3})
