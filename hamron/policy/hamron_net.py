@@ -52,11 +52,20 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from pydantic import Field
 from torch import Tensor, nn
 
-from hamron.policy.layers import GRUCore, LidarEncoder, NetConfig, NetOutput, StateEncoder, layer, squashed_mean
+from hamron.policy.layers import (
+    GRUCore,
+    LidarEncoder,
+    NetConfig,
+    NetOutput,
+    ReLU,
+    StateEncoder,
+    layer,
+    relu,
+    squashed_mean,
+)
 from hamron.sim.observation import NODE_RADIUS, NODE_TRAJ_START
 
 # --------------------------------------------------------------------------------------------
@@ -129,7 +138,7 @@ class HamronNet(nn.Module):
 
         # Node input: type one-hot, radius, trajectory (scaled), plus |p0| (scaled).
         node_in = cfg.node_dim + 1
-        self.node_mlp = nn.Sequential(layer(node_in, D), nn.ReLU(), layer(D, D), nn.ReLU())
+        self.node_mlp = nn.Sequential(layer(node_in, D), ReLU(), layer(D, D), ReLU())
         # GAT 1 (all pairs). Separate q/k/v layers: contiguous outputs for bmm, and no
         # slice backward (each would zero-fill a [M, N, 3D] gradient).
         self.q1, self.k1, self.v1 = (layer(D, D, gain=1.0) for _ in range(3))
@@ -149,8 +158,8 @@ class HamronNet(nn.Module):
         joint = D + cfg.lidar_features + cfg.state_features
         self.gru = GRUCore(joint, cfg.gru_hidden)
         H = cfg.gru_hidden
-        self.actor = nn.Sequential(layer(H, cfg.head_hidden), nn.ReLU(), layer(cfg.head_hidden, 2, 0.01))
-        self.critic = nn.Sequential(layer(H, cfg.head_hidden), nn.ReLU(), layer(cfg.head_hidden, 1, 1.0))
+        self.actor = nn.Sequential(layer(H, cfg.head_hidden), ReLU(), layer(cfg.head_hidden, 2, 0.01))
+        self.critic = nn.Sequential(layer(H, cfg.head_hidden), ReLU(), layer(cfg.head_hidden, 1, 1.0))
         self.log_std = nn.Parameter(torch.full((2,), cfg.log_std_init))
 
         self.register_buffer(
@@ -202,11 +211,11 @@ class HamronNet(nn.Module):
             attention = attention + att[:, :, 0]  # the ego's (i = 0) attention over j
         attention = attention / heads  # [M, N]
         msg = torch.cat(msgs, -1) if heads > 1 else msgs[0]  # [M, N, D]
-        h1 = x + F.relu(self.o1(msg))  # [M, N, D]
+        h1 = x + relu(self.o1(msg))  # [M, N, D]
         h1_ego = h1[:, 0]  # [M, D]; one select (each select's backward zero-fills [M, N, D])
 
         # Interaction filter: (keep, drop) logits per edge ego <- j.
-        hid = F.relu(self.keep_j(h1) + self.keep_ego(h1_ego).unsqueeze(1))  # [M, N, K]
+        hid = relu(self.keep_j(h1) + self.keep_ego(h1_ego).unsqueeze(1))  # [M, N, K]
         logits = self.keep_out(hid).float()  # [M, N, 2]
         # Two classes: softmax(l)[keep] = sigmoid(l_keep - l_drop), much cheaper on CPU.
         probs_keep = torch.sigmoid(logits[..., 0] - logits[..., 1])  # [M, N]
@@ -237,7 +246,7 @@ class HamronNet(nn.Module):
             alpha = w / w.sum(-1, keepdim=True)
             outs.append(torch.bmm(alpha.unsqueeze(1).to(v2.dtype), v2[..., sl]).squeeze(1))
         out2 = torch.cat(outs, -1) if heads > 1 else outs[0]  # [M, D]
-        ego = h1_ego + F.relu(self.o2(out2))  # [M, D]
+        ego = h1_ego + relu(self.o2(out2))  # [M, D]
         return ego, attention, keep, keep_prob, noise
 
     def _encode(self, lidar, state, nodes, mask, deterministic, noise):

@@ -33,11 +33,19 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from pydantic import Field
 from torch import Tensor, nn
 
-from hamron.policy.layers import GRUCore, LidarEncoder, NetConfig, NetOutput, StateEncoder, layer, squashed_mean
+from hamron.policy.layers import (
+    GRUCore,
+    LidarEncoder,
+    NetConfig,
+    NetOutput,
+    StateEncoder,
+    layer,
+    relu,
+    squashed_mean,
+)
 from hamron.sim.observation import NODE_TRAJ_START
 
 MASKED = -1e9  # a finite score for masked keys: an agent that detects nothing gets no NaN
@@ -116,7 +124,7 @@ class HeightNet(nn.Module):
         p0 = others[..., NODE_TRAJ_START : NODE_TRAJ_START + 2]
         p1 = others[..., NODE_TRAJ_START + 2 : NODE_TRAJ_START + 4]
         x = torch.cat([p0 / cfg.distance_scale, (p1 - p0) / (cfg.dt * cfg.speed_scale)], -1)  # [M, K, 4]
-        e = F.relu(self.human_in(x))  # [M, K, A]
+        e = relu(self.human_in(x))  # [M, K, A]
         heads, K = cfg.self_attn_heads, N - 1
         dh = cfg.self_attn // heads
         # Heads folded into the batch: [M * heads, K, dh]. Scores are laid out [., K_j, K_i] and
@@ -129,7 +137,7 @@ class HeightNet(nn.Module):
         att = torch.softmax(scores.float(), dim=1).to(v.dtype)  # [M * heads, K_j, K_i]
         z = torch.bmm(att.transpose(1, 2), v)  # [M * heads, K_i, dh]
         z = z.view(M, heads, K, dh).transpose(1, 2).reshape(M, K, cfg.self_attn)  # [M, K, A]
-        h = F.relu(self.human_out(self.attn_out(z)))  # [M, K, human_embed]
+        h = relu(self.human_out(self.attn_out(z)))  # [M, K, human_embed]
         return h, vis, visf
 
     def _encode(self, lidar, state, nodes, mask) -> tuple[Tensor, Tensor, Tensor]:
@@ -139,7 +147,7 @@ class HeightNet(nn.Module):
         s = torch.bmm(self.rh_k(h), self.rh_q(robot).unsqueeze(-1)).squeeze(-1).float() / math.sqrt(self.cfg.rh_attn)
         alpha = torch.softmax(s.masked_fill(~vis, MASKED), -1) * visf  # [M, K]; all 0 with nothing detected
         crowd = torch.bmm(alpha.unsqueeze(1).to(h.dtype), h).squeeze(1)  # [M, human_embed]
-        joint = F.relu(self.joint(torch.cat([robot, crowd, self.lidar_enc(lidar)], -1)))
+        joint = relu(self.joint(torch.cat([robot, crowd, self.lidar_enc(lidar)], -1)))
         zero = alpha.new_zeros(alpha.shape[0], 1)
         return joint, torch.cat([zero, alpha], -1), torch.cat([zero + 1.0, visf], -1)
 

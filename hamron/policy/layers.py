@@ -72,6 +72,43 @@ class NetOutput(NamedTuple):
         return torch.distributions.Normal(self.mean, self.log_std.exp())
 
 
+class ReLUGradFromOutput(torch.autograd.Function):
+    """ReLU whose backward multiplies the gradient by ``sign(output)`` (1 where the output is
+    positive, 0 where it is 0): float arithmetic on the saved output, with no boolean mask."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        y = x.clamp_min(0.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (y,) = ctx.saved_tensors
+        return grad * y.sign()
+
+
+def relu(x: Tensor) -> Tensor:
+    """``F.relu``, except in a ``torch.compile``'d graph that is differentiated, where the
+    backward is :class:`ReLUGradFromOutput`'s. ReLU's own backward keeps a boolean mask per
+    activation, and inductor's CPU kernels load and store boolean tensors about 10x slower
+    than float ones on AVX2 (1.3 ms against 0.1 for one [512 x 18, 32] mask); there, the
+    compiled update was 1.15x faster without them (docs/performance.md). The forward is the
+    same; the gradient too, but where an infinite or NaN gradient meets a zero output (NaN
+    instead of 0). Eager code keeps ``F.relu``: a Python autograd function costs more there."""
+    if torch.compiler.is_compiling() and torch.is_grad_enabled():
+        return ReLUGradFromOutput.apply(x)
+    return F.relu(x)
+
+
+class ReLU(nn.Module):
+    """:func:`relu` as a module (for ``nn.Sequential``); no parameters, so state-dict keys are
+    those of ``nn.ReLU``."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return relu(x)
+
+
 def layer(i: int, o: int, gain: float = math.sqrt(2)) -> nn.Linear:
     """Linear layer with orthogonal init and zero bias (the usual PPO initialisation)."""
     lin = nn.Linear(i, o)
@@ -134,10 +171,10 @@ class LidarEncoder(nn.Module):
         x = (lidar * self.inv_range).clamp(0.0, 1.0)  # in [0, 1]
         x = x.view(M, self.in_channels, 1, self.num_rays).contiguous(memory_format=torch.channels_last)
         for conv in self.convs:
-            x = F.relu(conv(x))  # [M, C, 1, L], stored as [M, 1, L, C]
+            x = relu(conv(x))  # [M, C, 1, L], stored as [M, 1, L, C]
         # Flatten in storage order (ray-major, channel-minor): a view, not a copy.
         x = x.permute(0, 2, 3, 1).reshape(M, -1)  # [M, L * C]
-        return F.relu(self.out(x))
+        return relu(self.out(x))
 
 
 class StateEncoder(nn.Module):
@@ -154,7 +191,7 @@ class StateEncoder(nn.Module):
         mods: list[nn.Module] = []
         w_in = STATE_DIM
         for w in widths:
-            mods += [layer(w_in, w), nn.ReLU()]
+            mods += [layer(w_in, w), ReLU()]
             w_in = w
         self.mlp = nn.Sequential(*mods)
 

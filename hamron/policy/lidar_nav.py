@@ -24,11 +24,10 @@ Choices, and why:
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from pydantic import Field
 from torch import Tensor, nn
 
-from hamron.policy.layers import LidarEncoder, NetConfig, NetOutput, layer, squashed_mean
+from hamron.policy.layers import LidarEncoder, NetConfig, NetOutput, layer, relu, squashed_mean
 from hamron.sim.observation import S
 
 SCANS = 3  # scans stacked: the current one and the two before
@@ -82,7 +81,7 @@ class LidarNavNet(nn.Module):
 
     def _heads(self, stack: Tensor, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         x = self.scans(stack)
-        x = F.relu(self.joint(torch.cat([x, state[..., GOAL_VEL] * self.goal_vel_scale], -1)))
+        x = relu(self.joint(torch.cat([x, state[..., GOAL_VEL] * self.goal_vel_scale], -1)))
         mean = squashed_mean(self.actor(x).float(), state, self.cfg.mean_squash)
         value = self.critic(x).float().squeeze(-1)
         return mean, self.log_std.expand_as(mean), value
