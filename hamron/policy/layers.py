@@ -93,7 +93,7 @@ def relu(x: Tensor) -> Tensor:
     backward is :class:`ReLUGradFromOutput`'s. ReLU's own backward keeps a boolean mask per
     activation, and inductor's CPU kernels load and store boolean tensors about 10x slower
     than float ones on AVX2 (1.3 ms against 0.1 for one [512 x 18, 32] mask); there, the
-    compiled update was 1.15x faster without them (docs/performance.md). The forward is the
+    compiled update was 1.37-1.45x faster without them (docs/performance.md). The forward is the
     same; the gradient too, but where an infinite or NaN gradient meets a zero output (NaN
     instead of 0). Eager code keeps ``F.relu``: a Python autograd function costs more there."""
     if torch.compiler.is_compiling() and torch.is_grad_enabled():
