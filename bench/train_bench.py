@@ -10,10 +10,13 @@ and prints the ratio. Run::
     python bench/train_bench.py --threads 2 --baseline num_envs=32,rollout_steps=64,update_epochs=3,num_minibatches=4
     python bench/train_bench.py --threads 2 --compile both --baseline compile=none   # torch.compile against eager
     python bench/train_bench.py --workers 2 --threads 1 --baseline workers=1,threads=2   # 2 processes against 1
+    python bench/train_bench.py --overlap --threads 1 --compile both --baseline overlap=false,threads=2   # rollouts beside the update
 
 Each configuration runs with its own thread count (set on its turn: thread counts are
 process-wide); with ``workers`` > 1 its worker processes run beside it, and wait while the other
-configuration takes its turn.
+configuration takes its turn. With ``overlap`` each of its updates ends by waiting for the rollout
+collected beside it, on its own clock, so that its rollout process neither runs during the
+other configuration's turn nor hands a finished rollout to its next one.
 
 ``--compile`` sets ``TrainConfig.compile``; the warm-up update's time, printed, includes the
 compilation (inductor caches compiled graphs on disk, so a second run compiles faster than the
@@ -53,12 +56,16 @@ class Timed:
         t0 = time.perf_counter()
         self.tr.run_update()  # warm-up: numba's and torch.compile's compilation, allocator
         self.t_warmup = time.perf_counter() - t0
-        self.tr.time_rollout = self.tr.time_update = 0.0
+        self.tr.settle()
+        self.tr.time_rollout = self.tr.time_update = self.tr.time_collect = 0.0
         self.steps = 0
 
     def one_update(self) -> None:
         use_threads(self.tr.cfg.threads)  # thread counts are process-wide: each trainer sets its own on its turn
         self.tr.run_update()
+        # With overlap, the next rollout is under way: wait for it on this trainer's clock, so
+        # that it neither runs on the other's turn nor comes for free on this one's next.
+        self.tr.settle()
         self.steps += self.tr.batch_steps
 
     @property
@@ -78,10 +85,17 @@ class Timed:
         c = tr.cfg
         print(
             f"{label}: {tr.R} robots x {tr.E} envs, T={c.rollout_steps}, epochs={c.update_epochs} x {c.num_minibatches} minibatches,"
-            f" {tr.precision} (precision {c.precision}), workers={c.workers} x threads={c.threads}, torch.compile: {c.compile}; {tr.net.num_parameters():,} parameters"
+            f" {tr.precision} (precision {c.precision}), workers={c.workers} x threads={c.threads}, torch.compile: {c.compile},"
+            f" overlap: {c.overlap}; {tr.net.num_parameters():,} parameters"
         )
         print(f"  warm-up update (compilation included): {self.t_warmup:.1f} s")
-        print(f"  rollout (simulate + infer): {self.steps / self.t_col:,.0f} robot-steps/s   update: {self.steps / self.t_up:,.0f} robot-steps/s")
+        if c.overlap:  # the learner's rollout time is its wait for the rollout process
+            print(
+                f"  rollout in its own process: {self.steps / tr.time_collect:,.0f} robot-steps/s;"
+                f" the update waited {self.t_col / self.steps * tr.batch_steps * 1e3:.0f} ms an update for it   update: {self.steps / self.t_up:,.0f} robot-steps/s"
+            )
+        else:
+            print(f"  rollout (simulate + infer): {self.steps / self.t_col:,.0f} robot-steps/s   update: {self.steps / self.t_up:,.0f} robot-steps/s")
         print(f"  end-to-end: {self.end_to_end:,.0f} robot-steps/s (target >= 12,000)")
 
 
@@ -95,8 +109,10 @@ def main() -> None:
     p.add_argument("--arch", default=None, help="policy network: hamron, lidar_nav or height (TrainConfig.arch)")
     p.add_argument("--baseline", default=None, help="FIELD=VALUE,... : a second configuration (the first's settings plus these), timed alternately")
     p.add_argument("--compile", default=None, help="torch.compile: none, inference, update or both (TrainConfig.compile)")
+    p.add_argument("--overlap", action="store_true", help="collect rollouts in a second process beside the update (TrainConfig.overlap)")
     args = p.parse_args()
     over = {k: getattr(args, k) for k in (*FIELDS, "precision", "compile", "arch") if getattr(args, k) is not None}
+    over |= {"overlap": True} if args.overlap else {}
     cfg = TrainConfig(robots=args.robots, total_steps=10**9, **over)
     base_cfg = None if args.baseline is None else TrainConfig.model_validate(cfg.model_dump() | parse_overrides(args.baseline))
     with tempfile.TemporaryDirectory() as tmp:

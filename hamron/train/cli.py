@@ -174,7 +174,8 @@ def cmd_train(args) -> int:
         what = trainer.scenario.name if trainer.mix_scenarios is None else mixture_text(trainer)
         print(
             f"training {what} with {trainer.R} robots x {cfg.num_envs} envs"
-            f"{f' in {cfg.workers} processes' if cfg.workers > 1 else ''} for {cfg.total_steps:,} robot-steps;"
+            f"{f' in {cfg.workers} processes' if cfg.workers > 1 else ''}{', rollouts in a second process' if cfg.overlap else ''}"
+            f" for {cfg.total_steps:,} robot-steps;"
             f" network {trainer.net.num_parameters():,} parameters, updated in {trainer.precision}; run folder {run}"
         )
     failure: Exception | None = None

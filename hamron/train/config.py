@@ -49,6 +49,10 @@ class TrainConfig(BaseModel):
         1, ge=1, le=64,
         description="Data-parallel processes, each with num_envs / workers environments and its own threads; gradients are averaged (on 2 cores, 2 at 1 thread each ran at 0.87x of one process at 2 threads with compile both; docs/training.md, Speed).",
     )  # fmt: skip
+    overlap: bool = Field(
+        False,
+        description="Collect each rollout in a second process while the update trains on the previous one, with the weights from before that update: every rollout is one update old when trained on (the lag is logged as losses/policy_lag_kl). With threads 1 the two processes take one core each, and the update sets the pace (docs/training.md, Speed). CPU only; not with workers.",
+    )
 
     num_envs: int = Field(
         64, ge=1, description="Parallel environments E; agents per rollout step = E x robots (64: inference in batches twice as large as with 32, so faster rollouts; docs/training.md, Speed)."
@@ -103,6 +107,12 @@ class TrainConfig(BaseModel):
         return self
 
     @model_validator(mode="after")
+    def _overlap_in_one_process(self) -> TrainConfig:
+        if self.overlap and self.workers > 1:
+            raise ValueError("overlap: the rollout process serves one trainer; it does not combine with workers > 1")
+        return self
+
+    @model_validator(mode="after")
     def _goal_in_sight_needs_waypoints(self) -> TrainConfig:
         if self.goal_in_sight and not self.waypoints:
             raise ValueError("goal_in_sight: it changes the waypoints, so it needs waypoints on")
@@ -123,13 +133,15 @@ class TrainConfig(BaseModel):
 
 
 # The settings a resumed run may change: when it stops, saves and records, how many threads it
-# runs on, what it compiles and the update's autocast dtype (a run resumed on a machine without
-# native bfloat16 may switch to float32). None of them changes what one update computes from
-# the checkpoint beyond rounding (the step budget does re-time the learning-rate annealing, as a
-# longer run would; another thread count, compile or precision setting gives other rounding, so
-# the run is no longer bit-identical to an uninterrupted one).
+# runs on, what it compiles, the update's autocast dtype (a run resumed on a machine without
+# native bfloat16 may switch to float32) and whether rollouts overlap the update. A checkpoint
+# holds the same state either way (the environments after the last rollout trained on). None of
+# them changes what one update computes from the checkpoint beyond rounding, except overlap,
+# which collects the rollouts with weights one update older (the step budget does re-time the
+# learning-rate annealing, as a longer run would; another thread count, compile, precision or
+# overlap setting makes the run no longer bit-identical to an uninterrupted one).
 CHANGEABLE_ON_RESUME = frozenset(
-    {"total_steps", "checkpoint_every", "eval_every", "log_every", "snapshot_every", "threads", "compile", "precision"}
+    {"total_steps", "checkpoint_every", "eval_every", "log_every", "snapshot_every", "threads", "compile", "precision", "overlap"}
 )
 
 

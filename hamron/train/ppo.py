@@ -22,7 +22,7 @@ import math
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -46,8 +46,10 @@ from hamron.sim.scenario import Scenario, load_scenario
 from hamron.sim.simulator import REWARD_TERMS
 from hamron.sim.state import TIMEOUT
 from hamron.train.config import TrainConfig, resume_config
+from hamron.train.overlap import RolloutProcess
 from hamron.train.progress import PROGRESS_FILE, ProgressWriter, Status
-from hamron.train.workers import Collective, WorkerGroup, merge_stats, weights_digest, worker_seed
+from hamron.train.rollout import Buffers, Rollout, RolloutShape, zeros_on
+from hamron.train.workers import Collective, WorkerGroup, merge_stats, trainer_setup, weights_digest, worker_seed
 
 SNAPSHOT_FOLDER = "snapshots"  # policy exports kept every snapshot_every updates (time to target)
 
@@ -204,43 +206,6 @@ def clip_to_speed(action: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     return action * torch.clamp(vmax / norm, max=1.0).unsqueeze(-1)
 
 
-@dataclass
-class Buffers:
-    """Per-step buffers of one rollout, ``[T, B, ...]`` on the training device."""
-
-    lidar: torch.Tensor
-    state: torch.Tensor
-    nodes: torch.Tensor
-    mask: torch.Tensor
-    valid: torch.Tensor  # the agent was in the world (loss weight)
-    starts: torch.Tensor  # the agent was reset just before step t
-    noise: torch.Tensor  # Gumbel noise of the interaction filter
-    actions: torch.Tensor
-    logprobs: torch.Tensor
-    values: torch.Tensor
-    rewards: torch.Tensor
-    dones: torch.Tensor
-
-    @classmethod
-    def allocate(cls, T: int, B: int, n_rays: int, N: int, F: int, state_dim: int, device) -> Buffers:
-        z = lambda *s, dt=torch.float32: torch.zeros(*s, dtype=dt, device=device)  # noqa: E731
-        return cls(
-            lidar=z(T, B, n_rays), state=z(T, B, state_dim), nodes=z(T, B, N, F), mask=z(T, B, N, dt=torch.bool),
-            valid=z(T, B), starts=z(T, B, dt=torch.bool), noise=z(T, B, N, 2), actions=z(T, B, 2),
-            logprobs=z(T, B), values=z(T, B), rewards=z(T, B), dones=z(T, B),
-        )  # fmt: skip
-
-
-@dataclass
-class Rollout:
-    """What :meth:`Trainer.collect` gathered and :meth:`Trainer.learn` trains on."""
-
-    buffers: Buffers
-    chunk_h: torch.Tensor  # [T / L, B, H] GRU state at the start of each chunk of L steps
-    next_value: torch.Tensor  # [B] V(observation after the last step), the GAE bootstrap
-    stats: dict[str, float]  # reward terms and episode metrics of the rollout (recording names)
-
-
 def obs_tensors(obs: Observation, device) -> tuple[torch.Tensor, ...]:
     f = obs.flat()
     return (
@@ -354,11 +319,14 @@ class Trainer:
             self.env.stagger(np.random.default_rng(seed + 3))
         self.hidden = self.net.initial_state(self.B, self.device)
         self.next_start = torch.ones(self.B, dtype=torch.bool, device=self.device)
+        (N, F), H = self.obs.nodes.shape[-2:], self.hidden.shape[-1]  # N: a mixture's largest
+        self.rollout_shape = RolloutShape(cfg.rollout_steps, self.B, self.obs.lidar.shape[-1], N, F, STATE_DIM, H, cfg.chunk_len)
         self.ep_return = np.zeros(self.B)
         self.wall_time = 0.0  # seconds of rollouts and updates, over every session of the run
         self.elapsed_before = 0.0  # seconds from start to end of the sessions before a resume
         self.saved_step: int | None = None  # global step of the last training checkpoint written or restored
         self.time_rollout = self.time_update = 0.0  # seconds spent in each, for the benchmark
+        self.time_collect = 0.0  # with overlap: the rollout process's own seconds of collecting
         # The other processes of a data-parallel run (rank 0 starts them; a worker's link is set
         # by hamron.train.workers once it has set up).
         self.workers: WorkerGroup | None = None
@@ -367,10 +335,23 @@ class Trainer:
         if self.world > 1 and rank == 0:
             self.workers = WorkerGroup(cfg, self.run_dir, self.scenario, self.net_config, resume, self.mix_scenarios)
             self.collective = self.workers.collective
+        # With overlap, the process that collects the rollouts (hamron.train.overlap); this
+        # process's own environments then stay where they started, unused.
+        self.collector: RolloutProcess | None = None
+        if cfg.overlap:
+            if self.device.type != "cpu":
+                raise ValueError(f"overlap: the rollout process shares the rollouts in CPU memory; it does not run with device {self.device.type!r}")
+            setup = trainer_setup(cfg, self.run_dir, self.scenario, self.net_config, resume, self.mix_scenarios)
+            self.collector = RolloutProcess(setup, self.rollout_shape, self.net.num_parameters())
+            self.collector.set_weights(self.net.parameters())
 
     def close(self) -> None:
-        """End the worker processes of a data-parallel run (they stop with the budget or an
-        agreed stop, which this waits for); nothing to do with one process."""
+        """End the rollout process of an overlapped run, and the worker processes of a
+        data-parallel run (they stop with the budget or an agreed stop, which this waits for);
+        nothing to do with one process."""
+        if self.collector is not None:
+            self.collector.close()
+            self.collector = None
         if self.workers is not None:
             if self.update < self.num_updates and not self.stop_requested_by_all:
                 with contextlib.suppress(RuntimeError):  # a worker that failed has broken the group
@@ -386,11 +367,11 @@ class Trainer:
 
     # ----------------------------------------------------------------------- rollout
     @torch.no_grad()
-    def collect(self) -> Rollout:
-        """Step the environments ``rollout_steps`` times with the current policy."""
+    def collect(self, out: Buffers | None = None) -> Rollout:
+        """Step the environments ``rollout_steps`` times with the current policy; the steps go
+        into ``out`` where given (every element is written), into new buffers otherwise."""
         cfg, dev = self.cfg, self.device
-        n_rays, (N, F) = self.obs.lidar.shape[-1], self.obs.nodes.shape[-2:]  # N: a mixture's largest
-        buf = Buffers.allocate(cfg.rollout_steps, self.B, n_rays, N, F, STATE_DIM, dev)
+        buf = Buffers.allocate(self.rollout_shape, zeros_on(dev)) if out is None else out
         log = EpisodeLog(dt=self.scenario.sim.dt)
         returns: list[float] = []
         term_sums = {k: 0.0 for k in REWARD_TERMS}
@@ -513,6 +494,9 @@ class Trainer:
         y, v = ret.flatten(), buf.values.flatten()
         var_y = torch.var(y)
         out = {f"losses/{k}": float(np.mean(x)) for k, x in stats.items()}
+        # Before the first step the network is the one this update starts from: the first
+        # minibatch's KL is the lag between the policy that collected the rollout and it.
+        out["losses/policy_lag_kl"] = stats["approx_kl"][0]
         out["losses/explained_variance"] = float("nan") if var_y == 0 else float(1 - torch.var(y - v) / var_y)
         out["charts/learning_rate"] = self.opt.param_groups[0]["lr"]
         return out
@@ -604,7 +588,7 @@ class Trainer:
                 self.stop_requested = True
                 return {}, False
         t0 = time.perf_counter()
-        rollout = self.collect()
+        rollout = self.collect() if self.collector is None else self._take_rollout()
         t1 = time.perf_counter()
         stats = {**rollout.stats, **self.learn(rollout)}
         t2 = time.perf_counter()
@@ -622,6 +606,28 @@ class Trainer:
             if everyone is not None:
                 stats = merge_stats(everyone)
         return stats, save
+
+    def _take_rollout(self) -> Rollout:
+        """With overlap: the rollout the rollout process collected during the update before
+        (with the weights from before it), and the start of the next one with the weights of
+        now, unless the budget ends with this update."""
+        rollout, seconds = self.collector.take()
+        self.time_collect += seconds
+        self.global_step += self.batch_steps
+        self.collector.set_weights(self.net.parameters())
+        if self.update + 1 < self.num_updates:
+            self.collector.start()
+        return rollout
+
+    def settle(self) -> None:
+        """With overlap, wait for the rollout under way (counted as rollout time): a benchmark
+        that pauses this trainer for another then times neither on the other's time."""
+        if self.collector is not None:
+            t0 = time.perf_counter()
+            self.collector.settle()
+            dt = time.perf_counter() - t0
+            self.time_rollout += dt
+            self.wall_time += dt
 
     def _write_progress(self, writer: ProgressWriter, status: Status) -> None:
         writer.write(status, self.global_step, self.num_updates * self.batch_steps, self.update, self.num_updates, self.saved_step)
@@ -679,18 +685,29 @@ class Trainer:
         if full:
             p["optimizer"] = self.opt.state_dict()
             p.update(self.process_state())
+            if self.collector is not None:  # the weights the next rollout is collected with
+                names = [name for name, _ in self.net.named_parameters()]
+                p["behaviour_model"] = self.collector.behaviour_model(names, self.net.parameters())
         return p
 
-    def process_state(self) -> dict[str, Any]:
-        """What is this process's own in a training state: its environments, RNGs and carry."""
+    def rollout_state(self) -> dict[str, Any]:
+        """What the rollouts carry from one to the next, as copies: the environments, the
+        sampling RNG's state, the observations, GRU states and episode returns of the robots."""
         return {
             "env": self.env.state_dict(),
-            "rng": {"shuffle": self.shuffle_rng.bit_generator.state, "sample": self.sample_gen.get_state(), "torch": torch.get_rng_state()},
+            "sample": self.sample_gen.get_state(),
             "carry": {
-                "obs": {f.name: getattr(self.obs, f.name) for f in fields(Observation)},
-                "hidden": self.hidden.cpu(), "next_start": self.next_start.cpu(), "ep_return": self.ep_return,
+                "obs": {f.name: np.array(getattr(self.obs, f.name), copy=True) for f in fields(Observation)},
+                "hidden": self.hidden.cpu().clone(), "next_start": self.next_start.cpu().clone(), "ep_return": self.ep_return.copy(),
             },
         }  # fmt: skip
+
+    def process_state(self) -> dict[str, Any]:
+        """What is this process's own in a training state: its environments, RNGs and carry
+        (with overlap, the rollout process's, as of the next rollout not yet trained on)."""
+        r = self.rollout_state() if self.collector is None else self.collector.state()
+        rng = {"shuffle": self.shuffle_rng.bit_generator.state, "sample": r["sample"], "torch": torch.get_rng_state()}
+        return {"env": r["env"], "rng": rng, "carry": r["carry"]}
 
     def save(self) -> Path:
         """Write the training checkpoint, then the policy export beside it (``policy.pt``: what
@@ -751,6 +768,9 @@ class Trainer:
         self.hidden = carry["hidden"].to(self.device)
         self.next_start = carry["next_start"].to(self.device)
         self.ep_return = carry["ep_return"]
+        if self.collector is not None:  # it restored its own state from the checkpoint; now its weights
+            behaviour = data.get("behaviour_model", data["model"])  # a run saved without overlap: its weights
+            self.collector.set_weights(behaviour[name] for name, _ in self.net.named_parameters())
 
     @classmethod
     def from_checkpoint(cls, run_dir: Path, changes: dict[str, Any] | None = None, recorder=None) -> Trainer:

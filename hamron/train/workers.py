@@ -161,12 +161,7 @@ class WorkerGroup:
         scenario), each worker building its own share of them (``num_envs / workers``)."""
         world = cfg.workers
         self.store = dist.TCPStore(LOOPBACK, 0, world, True, timeout=START_TIMEOUT, wait_for_workers=False)
-        setup = {
-            "train_config": cfg.model_dump(mode="json"), "scenario": scenario.model_dump(mode="json"),
-            "net_config": net_config.model_dump(mode="json"), "run_dir": str(run_dir), "resume": resume,
-            "scenario_mix": None if mix_scenarios is None else {k: sc.model_dump(mode="json") for k, sc in mix_scenarios.items()},
-        }  # fmt: skip
-        self.store.set("setup", json.dumps(setup))
+        self.store.set("setup", json.dumps(trainer_setup(cfg, run_dir, scenario, net_config, resume, mix_scenarios)))
         cmd = [sys.executable, "-m", "hamron.train.workers", "--port", str(self.store.port), "--world", str(world)]
         self.procs = [subprocess.Popen([*cmd, "--rank", str(r)]) for r in range(1, world)]
         try:
@@ -201,6 +196,33 @@ class WorkerGroup:
                     p.kill()
 
 
+def trainer_setup(cfg, run_dir: Path, scenario, net_config, resume: bool, mix_scenarios=None) -> dict[str, Any]:
+    """What another process needs to build this run's trainer (:func:`trainer_from_setup`), as
+    JSON-able data: the settings, the scenario (or a mixture's components), the network config,
+    the run folder and whether it resumes."""
+    return {
+        "train_config": cfg.model_dump(mode="json"), "scenario": scenario.model_dump(mode="json"),
+        "net_config": net_config.model_dump(mode="json"), "run_dir": str(run_dir), "resume": resume,
+        "scenario_mix": None if mix_scenarios is None else {k: sc.model_dump(mode="json") for k, sc in mix_scenarios.items()},
+    }  # fmt: skip
+
+
+def trainer_from_setup(setup: dict[str, Any], rank: int = 0, **changes: Any):
+    """The trainer :func:`trainer_setup` describes (``changes``: settings that differ in this
+    process), not yet restored from the run's checkpoint."""
+    from hamron.policy.networks import parse_network_config
+    from hamron.sim.scenario import Scenario
+    from hamron.train.config import TrainConfig
+    from hamron.train.ppo import Trainer
+
+    cfg = TrainConfig.model_validate(setup["train_config"] | changes)
+    if setup.get("scenario_mix") is not None:
+        scenarios = {"mix_scenarios": {k: Scenario.model_validate(v) for k, v in setup["scenario_mix"].items()}}
+    else:
+        scenarios = {"scenario": Scenario.model_validate(setup["scenario"])}
+    return Trainer(cfg, Path(setup["run_dir"]), net_config=parse_network_config(cfg.arch, setup["net_config"]), rank=rank, **scenarios)
+
+
 def die_with_parent() -> None:
     """Linux: have the kernel kill this process when its parent (rank 0) dies."""
     with contextlib.suppress(Exception):
@@ -214,22 +236,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rank", type=int, required=True)
     args = p.parse_args(argv)
     die_with_parent()
-    from hamron.policy.networks import parse_network_config
-    from hamron.sim.scenario import Scenario
-    from hamron.train.config import TrainConfig
-    from hamron.train.ppo import Trainer, read_training_state
+    from hamron.train.ppo import read_training_state
 
     store = dist.TCPStore(LOOPBACK, args.port, args.world, False, timeout=START_TIMEOUT)
     setup = json.loads(store.get("setup"))
-    cfg = TrainConfig.model_validate(setup["train_config"])
-    run_dir = Path(setup["run_dir"])
-    if setup.get("scenario_mix") is not None:
-        scenarios = {"mix_scenarios": {k: Scenario.model_validate(v) for k, v in setup["scenario_mix"].items()}}
-    else:
-        scenarios = {"scenario": Scenario.model_validate(setup["scenario"])}
-    trainer = Trainer(cfg, run_dir, net_config=parse_network_config(cfg.arch, setup["net_config"]), rank=args.rank, **scenarios)
+    trainer = trainer_from_setup(setup, rank=args.rank)
     if setup["resume"]:
-        trainer.restore(read_training_state(run_dir))
+        trainer.restore(read_training_state(trainer.run_dir))
     store.set(f"ready/{args.rank}", "1")
     trainer.collective = Collective(store, args.rank, args.world)
     trainer.train(progress=False)

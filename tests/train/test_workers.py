@@ -93,16 +93,16 @@ SMALL = ["--scenario", "open_crossing", "--robots", "2", "--num-envs", "4", "--w
          "--chunk-len", "8", "--num-minibatches", "2", "--update-epochs", "1", "--eval-every", "1000", "--threads", "1"]  # fmt: skip
 
 
-def start_train(run: Path, steps: int, *extra: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "hamron.cli", "train", "--run", str(run), *SMALL, "--steps", str(steps), "--no-progress", *extra]
+def start_train(run: Path, steps: int, *extra: str, options: list[str] = SMALL) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "hamron.cli", "train", "--run", str(run), *options, "--steps", str(steps), "--no-progress", *extra]
     env = os.environ | {"XDG_CONFIG_HOME": str(run.parent)}
     return subprocess.Popen(cmd, start_new_session=True, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def workers_of(pid: int) -> list[int]:
-    """The hamron.train.workers children of ``pid``."""
+def workers_of(pid: int, module: str = "hamron.train.workers") -> list[int]:
+    """The children of ``pid`` that run ``module``."""
     out = subprocess.run(["ps", "-o", "pid=,args=", "--ppid", str(pid)], capture_output=True, text=True).stdout
-    return [int(line.split()[0]) for line in out.splitlines() if "hamron.train.workers" in line]
+    return [int(line.split()[0]) for line in out.splitlines() if module in line]
 
 
 def wait_for_update(run: Path, at_least: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
