@@ -4,12 +4,19 @@ The rollout process is a :class:`~hamron.train.ppo.Trainer` of the same run that
 it owns the environments, the sampling RNG and the robots' carry (observations, GRU states),
 and a copy of the network. While the learner trains update u+1 on rollout u+1, the rollout
 process collects rollout u+2 with the weights the learner had before that update (W_u): every
-rollout is one update old when it is trained on, and PPO's ratio is taken against the policy
-that collected it (the stored log-probabilities), so its clipping bounds the step from that
-policy. ``losses/policy_lag_kl`` measures the lag: the approximate KL between the collecting and
-the learning policy on the first minibatch of each update, before any step (0 up to rounding
-without overlap). On 2 cores the two processes run at 1 thread each, so the update, the slower
-stage, sets the pace (docs/training.md, Speed).
+rollout is one update old when it is trained on.
+
+PPO's clipping around the policy that collected a rollout would then pull each update back
+towards the weights of the update before (measured: a quarter to two fifths of the samples
+clipped, against a tenth without overlap, and slower learning; docs/training.md, Speed). So
+the update uses the decoupled objective (:func:`~hamron.train.ppo.ppo_loss`, ``prox_logp``):
+its ratio is clipped around the *proximal* policy, the weights the update starts from, whose
+log-probabilities of the rollout's actions the rollout process computes first, minibatch by
+minibatch in the update's order, while the update already runs on the first ones; then it
+collects the next rollout with the same weights. ``losses/policy_lag_kl`` measures the lag: the
+approximate KL between the collecting and the proximal policy over the rollout (0 up to
+rounding without overlap). On 2 cores the two processes run at 1 thread each, so the update,
+the slower stage, sets the pace.
 
 The rollouts (two slots, one filled while the other is trained on) and the weights pass through
 files in shared memory (``/dev/shm``) that both processes map; the learner removes them as soon
@@ -41,9 +48,10 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
-from hamron.train.rollout import Buffers, Rollout, RolloutShape
+from hamron.train.rollout import Buffers, Rollout, RolloutShape, minibatches, sequences
 from hamron.train.workers import TIMEOUT, WorkerFailed, decode, die_with_parent, encode
 
 START_TIMEOUT_S = 120.0  # to import torch, build the environments and load the checkpoint
@@ -67,11 +75,13 @@ def shared_tensor(folder: Path, name: str, shape: tuple[int, ...], dtype: torch.
 
 @dataclasses.dataclass
 class SharedSlot:
-    """One rollout's tensors in shared memory."""
+    """One rollout's tensors in shared memory, and the proximal log-probabilities of its actions
+    in the update's sequence layout ``[L, C * B]``."""
 
     buffers: Buffers
     chunk_h: torch.Tensor
     next_value: torch.Tensor
+    prox: torch.Tensor
 
     @classmethod
     def open(cls, folder: Path, k: int, shape: RolloutShape) -> SharedSlot:
@@ -80,7 +90,11 @@ class SharedSlot:
         def alloc(name: str, size: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
             return shared_tensor(folder, f"slot{k}_{name}", size, dtype)
 
-        return cls(Buffers.allocate(shape, alloc), alloc("chunk_h", *specs["chunk_h"]), alloc("next_value", *specs["next_value"]))
+        n_seq = shape.steps // shape.chunk_len * shape.agents
+        return cls(
+            Buffers.allocate(shape, alloc), alloc("chunk_h", *specs["chunk_h"]), alloc("next_value", *specs["next_value"]),
+            alloc("prox", (shape.chunk_len, n_seq), torch.float32),
+        )  # fmt: skip
 
 
 class SharedMemory:
@@ -119,6 +133,8 @@ class RolloutProcess:
         self.in_flight: int | None = None  # the slot of the rollout started and not yet received
         self.ready: tuple[int, dict[str, float], float] | None = None  # received, not yet taken: slot, stats, seconds
         self.next_slot = 0
+        self.taken_slot: int | None = None  # the slot of the rollout taken last
+        self.prox_done = self.prox_total = 0  # minibatches of proximal log-probabilities received, asked for
         folder = Path(tempfile.mkdtemp(prefix="hamron-rollouts-", dir=shared_memory_root()))
         try:
             self.shared = SharedMemory(folder, shape, n_weights)
@@ -159,9 +175,9 @@ class RolloutProcess:
         return msg
 
     def set_weights(self, params: Iterable[torch.Tensor]) -> None:
-        """The weights the next rollout started will be collected with."""
-        if self.in_flight is not None:
-            raise RuntimeError("the rollout process is collecting: its weights cannot change now")
+        """The weights the next rollout started will be collected with (and the proximal policy's)."""
+        if self.in_flight is not None or self.prox_done < self.prox_total:
+            raise RuntimeError("the rollout process is working with its weights: they cannot change now")
         self.shared.write_weights(params)
 
     def behaviour_model(self, names: Iterable[str], params: Iterable[torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -177,8 +193,26 @@ class RolloutProcess:
         self._send({"op": "collect", "slot": self.next_slot})
         self.in_flight, self.next_slot = self.next_slot, (self.next_slot + 1) % SLOTS
 
+    def start_proximal(self, order: np.ndarray, num_minibatches: int) -> ProximalLogProbs:
+        """Have the rollout process compute the log-probabilities of the rollout taken last under
+        the weights set now, minibatch by minibatch in ``order`` (:func:`minibatches`)."""
+        if self.taken_slot is None or self.prox_done < self.prox_total:
+            raise RuntimeError("no rollout taken, or its proximal log-probabilities are still under way")
+        self._send({"op": "proximal", "slot": self.taken_slot, "order": np.asarray(order), "num_minibatches": num_minibatches})
+        self.prox_done, self.prox_total = 0, len(minibatches(order, num_minibatches))
+        return ProximalLogProbs(self, self.shared.slots[self.taken_slot].prox, order)
+
+    def wait_proximal(self, count: int | None = None) -> None:
+        """Until the first ``count`` minibatches (None: all) of the proximal log-probabilities are in."""
+        count = self.prox_total if count is None else min(count, self.prox_total)
+        while self.prox_done < count:
+            self._receive("proximal")
+            self.prox_done += 1
+
     def settle(self) -> None:
-        """Wait until the rollout under way, if any, is collected; it stays to be taken."""
+        """Wait until the proximal log-probabilities and the rollout under way, if any, are
+        computed; the rollout stays to be taken."""
+        self.wait_proximal()
         if self.in_flight is not None:
             msg = self._receive("collected")
             self.ready, self.in_flight = (self.in_flight, msg["stats"], msg["seconds"]), None
@@ -191,7 +225,7 @@ class RolloutProcess:
             self.start()
         self.settle()
         k, stats, seconds = self.ready
-        self.ready = None
+        self.ready, self.taken_slot = None, k
         s = self.shared.slots[k]
         return Rollout(buffers=s.buffers, chunk_h=s.chunk_h, next_value=s.next_value, stats=stats), seconds
 
@@ -218,9 +252,34 @@ class RolloutProcess:
             self.proc = None
 
 
+@dataclasses.dataclass
+class ProximalLogProbs:
+    """:class:`~hamron.train.rollout.Proximal` as the rollout process computes it."""
+
+    process: RolloutProcess
+    tensor: torch.Tensor  # the slot's [L, C * B]
+    order: np.ndarray
+
+    def log_probs(self, minibatches_done: int | None = None) -> torch.Tensor:
+        self.process.wait_proximal(minibatches_done)
+        return self.tensor
+
+
+def proximal_log_probs(trainer, slot: SharedSlot, order: np.ndarray, num_minibatches: int, log_probs, conn: Connection) -> None:
+    """Write the log-probabilities of ``slot``'s actions under ``trainer.net`` into
+    ``slot.prox``, minibatch by minibatch in ``order``, telling the learner after each."""
+    L = trainer.cfg.chunk_len
+    data = {name: sequences(getattr(slot.buffers, name), L) for name in ("lidar", "state", "nodes", "mask", "starts", "noise", "actions")}
+    h0 = slot.chunk_h.reshape(-1, slot.chunk_h.shape[-1])
+    for k, part in enumerate(minibatches(order, num_minibatches)):
+        idx = torch.as_tensor(part)
+        slot.prox[:, idx] = log_probs(trainer.net, {key: v[:, idx] for key, v in data.items()}, h0[idx])
+        send(conn, {"op": "proximal", "k": k})
+
+
 def serve(conn: Connection) -> None:
     """The rollout process's loop: set up, then answer the learner's commands until it stops."""
-    from hamron.train.ppo import read_training_state
+    from hamron.train.ppo import make_log_probs, read_training_state
     from hamron.train.workers import trainer_from_setup
 
     msg = decode(conn.recv_bytes())
@@ -232,6 +291,7 @@ def serve(conn: Connection) -> None:
     if shape != trainer.rollout_shape:
         raise RuntimeError(f"the rollout's shape differs between the processes: {trainer.rollout_shape} here, {shape} in the learner")
     shared = SharedMemory(Path(msg["folder"]), shape, msg["n_weights"])
+    log_probs = make_log_probs(trainer.cfg, trainer.device)
     send(conn, {"op": "ready"})
     before: dict[str, Any] | None = None  # the state the last rollout started from
     while True:
@@ -248,6 +308,9 @@ def serve(conn: Connection) -> None:
             slot.chunk_h.copy_(rollout.chunk_h)
             slot.next_value.copy_(rollout.next_value)
             send(conn, {"op": "collected", "stats": rollout.stats, "seconds": time.perf_counter() - t0})
+        elif msg["op"] == "proximal":
+            shared.read_weights(trainer.net.parameters())
+            proximal_log_probs(trainer, shared.slots[msg["slot"]], msg["order"], msg["num_minibatches"], log_probs, conn)
         elif msg["op"] == "state":
             send(conn, {"op": "state", "state": before if msg["before_last"] else trainer.rollout_state()})
         elif msg["op"] == "stop":

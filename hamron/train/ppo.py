@@ -48,7 +48,7 @@ from hamron.sim.state import TIMEOUT
 from hamron.train.config import TrainConfig, resume_config
 from hamron.train.overlap import RolloutProcess
 from hamron.train.progress import PROGRESS_FILE, ProgressWriter, Status
-from hamron.train.rollout import Buffers, Rollout, RolloutShape, zeros_on
+from hamron.train.rollout import Buffers, Rollout, RolloutShape, minibatches, sequences, zeros_on
 from hamron.train.workers import Collective, WorkerGroup, merge_stats, trainer_setup, weights_digest, worker_seed
 
 SNAPSHOT_FOLDER = "snapshots"  # policy exports kept every snapshot_every updates (time to target)
@@ -126,6 +126,7 @@ def ppo_loss(
     ent_coef: float,
     norm_adv: bool = True,
     clip_vloss: bool = False,
+    prox_logp: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The clipped PPO objective of one minibatch, every term a ``weights``-weighted mean.
 
@@ -139,16 +140,24 @@ def ppo_loss(
     value_loss``, and the detached scalars ``policy_loss``, ``value_loss``, ``entropy``,
     ``approx_kl`` (the ``(r - 1) - log r`` estimator) and ``clipfrac`` (share of samples whose
     ratio left ``[1 - clip_coef, 1 + clip_coef]``).
+
+    ``prox_logp``: the log-probabilities under a *proximal* policy, for rollouts collected by an
+    older one (the decoupled objective of Hilton et al., 2021, "Batch size-invariance for policy
+    optimization"): the ratio, its clipping and ``approx_kl`` are then taken against the
+    proximal policy, and each sample's term is weighted by proximal / rollout probability, so
+    that the step is bounded around the proximal policy rather than pulled back to the old one.
+    With ``prox_logp == old_logp`` it is the plain objective.
     """
     wmean = functools.partial(masked_mean, w=weights, wsum=weights.sum().clamp_min(1.0))
-    logratio = new_logp - old_logp
+    logratio = new_logp - (old_logp if prox_logp is None else prox_logp)
     ratio = logratio.exp()
     a = advantages
     if norm_adv:
         mu = wmean(a)
         sd = torch.sqrt(wmean((a - mu) ** 2)).clamp_min(1e-8)
         a = (a - mu) / sd
-    pg_loss = wmean(torch.max(-a * ratio, -a * ratio.clamp(1 - clip_coef, 1 + clip_coef)))
+    pg = torch.max(-a * ratio, -a * ratio.clamp(1 - clip_coef, 1 + clip_coef))
+    pg_loss = wmean(pg if prox_logp is None else (prox_logp - old_logp).exp() * pg)
     if clip_vloss:
         v_clip = old_values + (new_values - old_values).clamp(-clip_coef, clip_coef)
         v_loss = 0.5 * wmean(torch.max((new_values - returns) ** 2, (v_clip - returns) ** 2))
@@ -168,15 +177,31 @@ def ppo_loss(
 
 
 LossFn = Callable[[torch.nn.Module, dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor]]]
+LogProbFn = Callable[[torch.nn.Module, dict[str, torch.Tensor], torch.Tensor], torch.Tensor]
+
+
+def evaluate_actions(
+    net: torch.nn.Module, d: dict[str, torch.Tensor], h0: torch.Tensor, bf16: bool, device_type: str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The network over a minibatch's GRU sequences (``d``: the rollout's buffers, each ``[L,
+    n, ...]``; ``h0 [n, H]``), under bfloat16 autocast where ``bf16``: the log-probabilities of
+    the taken actions, the policy's entropy and the values, float32, ``[L, n]`` each."""
+    with torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
+        out = net.forward_sequence(
+            d["lidar"], d["state"], d["nodes"], d["mask"], h0, d["starts"], deterministic_mask=False, gumbel_noise=d["noise"]
+        )
+    mean, log_std, value = out.mean.float(), out.log_std.float(), out.value.float()
+    dist = torch.distributions.Normal(mean, log_std.exp())
+    return dist.log_prob(d["actions"]).sum(-1), dist.entropy().sum(-1), value
 
 
 def make_minibatch_loss(cfg: TrainConfig, device: torch.device) -> LossFn:
-    """The update's loss of one minibatch, ``loss_fn(net, d, h0) -> (loss, stats)``: the
-    network's forward pass over the minibatch's GRU sequences (``d``: the rollout's buffers,
-    advantages ``adv`` and returns ``ret``, each ``[L, n, ...]``; ``h0 [n, H]``) under the
-    configured autocast (:func:`resolve_precision` on ``device``), then :func:`ppo_loss`. The
-    settings are bound as Python constants, so that ``torch.compile`` can trace the whole
-    function into one graph (forward and backward)."""
+    """The update's loss of one minibatch, ``loss_fn(net, d, h0) -> (loss, stats)``:
+    :func:`evaluate_actions` under the configured autocast (:func:`resolve_precision` on
+    ``device``; ``d`` also holds the advantages ``adv`` and returns ``ret``, and with overlap the
+    proximal policy's log-probabilities ``prox``), then :func:`ppo_loss`. The settings are bound
+    as Python constants, so that ``torch.compile`` can trace the whole function into one graph
+    (forward and backward)."""
     bf16 = resolve_precision(cfg.precision, device) == "bfloat16"
     device_type = device.type
     coefs = dict(
@@ -184,19 +209,26 @@ def make_minibatch_loss(cfg: TrainConfig, device: torch.device) -> LossFn:
     )
 
     def loss_fn(net: torch.nn.Module, d: dict[str, torch.Tensor], h0: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
-            out = net.forward_sequence(
-                d["lidar"], d["state"], d["nodes"], d["mask"], h0, d["starts"],
-                deterministic_mask=False, gumbel_noise=d["noise"],
-            )  # fmt: skip
-        mean, log_std, value = out.mean.float(), out.log_std.float(), out.value.float()
-        dist = torch.distributions.Normal(mean, log_std.exp())
+        logp, entropy, value = evaluate_actions(net, d, h0, bf16, device_type)
         return ppo_loss(
-            dist.log_prob(d["actions"]).sum(-1), d["logprobs"], d["adv"], value, d["values"], d["ret"],
-            dist.entropy().sum(-1), d["valid"], **coefs,
-        )  # fmt: skip
+            logp, d["logprobs"], d["adv"], value, d["values"], d["ret"], entropy, d["valid"], prox_logp=d.get("prox"), **coefs
+        )
 
     return loss_fn
+
+
+def make_log_probs(cfg: TrainConfig, device: torch.device) -> LogProbFn:
+    """``log_probs(net, d, h0)``: the log-probabilities of a minibatch's actions as the update's
+    forward pass computes them (the same autocast), without gradients; compiled with
+    ``cfg.compile`` inference (what the rollout process runs it with, for the proximal policy)."""
+    bf16 = resolve_precision(cfg.precision, device) == "bfloat16"
+    device_type = device.type
+
+    @torch.no_grad()
+    def log_probs(net: torch.nn.Module, d: dict[str, torch.Tensor], h0: torch.Tensor) -> torch.Tensor:
+        return evaluate_actions(net, d, h0, bf16, device_type)[0]
+
+    return torch.compile(log_probs, dynamic=False) if cfg.compile in ("inference", "both") else log_probs
 
 
 def clip_to_speed(action: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -462,22 +494,21 @@ class Trainer:
             for g in self.opt.param_groups:
                 g["lr"] = frac * cfg.learning_rate
         adv, ret = gae(buf.rewards, buf.values, buf.dones, rollout.next_value, cfg.gamma, cfg.gae_lambda)
-        T, L, B = cfg.rollout_steps, cfg.chunk_len, self.B
-        C = T // L
-        # Sequences: chunk c of agent b -> index c * B + b; tensors [L, C*B, ...].
-        seq = lambda x: x.reshape(C, L, B, *x.shape[2:]).transpose(0, 1).reshape(L, C * B, *x.shape[2:])  # noqa: E731
-        data = {f.name: seq(getattr(buf, f.name)) for f in fields(buf)}
-        data["adv"], data["ret"] = seq(adv), seq(ret)
-        h0 = rollout.chunk_h.reshape(C * B, -1)
-        n_seq = C * B
-        mb = max(1, n_seq // cfg.num_minibatches)
+        L = cfg.chunk_len
+        data = {f.name: sequences(getattr(buf, f.name), L) for f in fields(buf)}
+        data["adv"], data["ret"] = sequences(adv, L), sequences(ret, L)
+        h0 = rollout.chunk_h.reshape(-1, rollout.chunk_h.shape[-1])
+        n_seq = h0.shape[0]
+        prox = rollout.proximal
         stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm")}
         self.net.train()
-        for _epoch in range(cfg.update_epochs):
-            order = self.shuffle_rng.permutation(n_seq)
-            for start in range(0, n_seq, mb):
-                idx = torch.as_tensor(order[start : start + mb], device=self.device)
-                d = {k: v[:, idx] for k, v in data.items()}
+        for epoch in range(cfg.update_epochs):
+            order = prox.order if prox is not None and epoch == 0 else self.shuffle_rng.permutation(n_seq)
+            for k, part in enumerate(minibatches(order, cfg.num_minibatches)):
+                idx = torch.as_tensor(part, device=self.device)
+                d = {key: v[:, idx] for key, v in data.items()}
+                if prox is not None:  # minibatch k's are in once k + 1 are (all of them after the first epoch)
+                    d["prox"] = prox.log_probs(k + 1)[:, idx]
                 loss, terms = self._loss_fn(self.net, d, h0[idx])
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -494,12 +525,21 @@ class Trainer:
         y, v = ret.flatten(), buf.values.flatten()
         var_y = torch.var(y)
         out = {f"losses/{k}": float(np.mean(x)) for k, x in stats.items()}
-        # Before the first step the network is the one this update starts from: the first
-        # minibatch's KL is the lag between the policy that collected the rollout and it.
-        out["losses/policy_lag_kl"] = stats["approx_kl"][0]
+        out["losses/policy_lag_kl"] = self._policy_lag(stats, data, prox)
         out["losses/explained_variance"] = float("nan") if var_y == 0 else float(1 - torch.var(y - v) / var_y)
         out["charts/learning_rate"] = self.opt.param_groups[0]["lr"]
         return out
+
+    @staticmethod
+    def _policy_lag(stats: dict[str, list[float]], data: dict[str, torch.Tensor], prox) -> float:
+        """The approximate KL between the policy that collected the rollout and the one the
+        update started from: with overlap, over the whole rollout from the proximal
+        log-probabilities; without, the first minibatch's before any step (0 up to rounding)."""
+        if prox is None:
+            return stats["approx_kl"][0]
+        log_w = prox.log_probs() - data["logprobs"]
+        w = data["valid"]
+        return float((((log_w.exp() - 1) - log_w) * w).sum() / w.sum().clamp_min(1.0))
 
     # --------------------------------------------------------------------- run loop
     def train(self, progress: bool = True, stop_after: int | None = None) -> dict[str, float]:
@@ -609,12 +649,15 @@ class Trainer:
 
     def _take_rollout(self) -> Rollout:
         """With overlap: the rollout the rollout process collected during the update before
-        (with the weights from before it), and the start of the next one with the weights of
-        now, unless the budget ends with this update."""
+        (with the weights from before it); then the rollout process computes its proximal
+        log-probabilities under the weights of now, and collects the next rollout with them,
+        unless the budget ends with this update."""
         rollout, seconds = self.collector.take()
         self.time_collect += seconds
         self.global_step += self.batch_steps
         self.collector.set_weights(self.net.parameters())
+        order = self.shuffle_rng.permutation(rollout.chunk_h.shape[0] * self.B)  # the first epoch's, as learn() would draw it
+        rollout.proximal = self.collector.start_proximal(order, self.cfg.num_minibatches)
         if self.update + 1 < self.num_updates:
             self.collector.start()
         return rollout

@@ -4,8 +4,9 @@ shared with the rollout process of :mod:`hamron.train.overlap`."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import torch
 
@@ -69,6 +70,19 @@ class Buffers:
         return cls(**{name: alloc(name, *specs[name]) for name in cls.__dataclass_fields__})
 
 
+class Proximal(Protocol):
+    """The log-probabilities of a rollout's actions under the weights the update starts from,
+    computed elsewhere while the update runs (:mod:`hamron.train.overlap`), minibatch by
+    minibatch in the first epoch's order."""
+
+    order: Sequence[int]  # the first epoch's permutation of the sequences
+
+    def log_probs(self, minibatches_done: int | None = None) -> torch.Tensor:
+        """``[L, C * B]`` in the sequences' layout, once the first ``minibatches_done``
+        minibatches of ``order`` (None: all) are in (waits for them)."""
+        ...
+
+
 @dataclass
 class Rollout:
     """What :meth:`Trainer.collect` gathered and :meth:`Trainer.learn` trains on."""
@@ -77,3 +91,20 @@ class Rollout:
     chunk_h: torch.Tensor  # [T / L, B, H] GRU state at the start of each chunk of L steps
     next_value: torch.Tensor  # [B] V(observation after the last step), the GAE bootstrap
     stats: dict[str, float]  # reward terms and episode metrics of the rollout (recording names)
+    proximal: Proximal | None = None  # with overlap: the proximal policy of the update (ppo_loss)
+
+
+def sequences(x: torch.Tensor, chunk_len: int) -> torch.Tensor:
+    """A rollout tensor ``[T, B, ...]`` as the update's GRU sequences ``[L, C * B, ...]`` (``C =
+    T / L`` chunks of ``L = chunk_len`` steps): chunk c of agent b is sequence ``c * B + b``."""
+    T, B = x.shape[:2]
+    C = T // chunk_len
+    return x.reshape(C, chunk_len, B, *x.shape[2:]).transpose(0, 1).reshape(chunk_len, C * B, *x.shape[2:])
+
+
+def minibatches(order: Sequence[int], num_minibatches: int) -> list[Sequence[int]]:
+    """The update's minibatches of one epoch: ``order`` (a permutation of the sequences) in
+    consecutive pieces of ``len(order) // num_minibatches`` (at least 1; a smaller last piece
+    where it does not divide)."""
+    size = max(1, len(order) // num_minibatches)
+    return [order[start : start + size] for start in range(0, len(order), size)]

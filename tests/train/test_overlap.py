@@ -19,8 +19,9 @@ from pydantic import ValidationError
 
 from hamron.policy.checkpoint import TRAINING_FILE, read_checkpoint
 from hamron.train.config import TrainConfig
-from hamron.train.ppo import Trainer
+from hamron.train.ppo import Trainer, make_log_probs
 from hamron.train.progress import PROGRESS_FILE
+from hamron.train.rollout import minibatches, sequences
 from hamron.train.workers import WorkerFailed
 from tests.train.test_ppo import tiny_config, tiny_scenario
 from tests.train.test_training_checkpoint import assert_same, without_clocks
@@ -66,6 +67,33 @@ def test_each_rollout_is_collected_with_the_weights_from_one_update_before(tmp_p
     # The lag: none for update 1 (rollout 1 and the learner both W0), one update's change after.
     lag = [s["losses/policy_lag_kl"] for s in stats]
     assert abs(lag[0]) < 1e-7 and lag[1] > 1e-7 and lag[2] > 1e-7, lag
+
+
+def test_the_proximal_policy_is_the_weights_the_update_starts_from(tmp_path):
+    """The rollout process's log-probabilities of each rollout's actions, minibatch by minibatch
+    in the update's order, equal the learner's own under its weights at the update's start."""
+    with Trainer(overlapped(), tmp_path / "o", scenario=tiny_scenario()) as o:
+        log_probs = make_log_probs(o.cfg, o.device)
+        checked = []
+        learn = o.learn
+
+        def check(rollout):
+            L = o.cfg.chunk_len
+            data = {f.name: sequences(getattr(rollout.buffers, f.name), L) for f in fields(rollout.buffers)}
+            h0 = rollout.chunk_h.reshape(-1, rollout.chunk_h.shape[-1])
+            mine = torch.empty_like(data["logprobs"])
+            for part in minibatches(rollout.proximal.order, o.cfg.num_minibatches):
+                idx = torch.as_tensor(part)
+                mine[:, idx] = log_probs(o.net, {k: v[:, idx] for k, v in data.items()}, h0[idx])
+            torch.testing.assert_close(rollout.proximal.log_probs(), mine, rtol=0, atol=1e-6)
+            checked.append(float((mine - data["logprobs"]).abs().max()))
+            return learn(rollout)
+
+        o.learn = check
+        for _ in range(3):
+            o.run_update()
+    # update 1: rollout and proximal policy both W0; then the proximal policy is one update newer
+    assert checked[0] < 1e-6 and checked[1] > 1e-4 and checked[2] > 1e-4, checked
 
 
 def test_without_overlap_there_is_no_lag(tmp_path):

@@ -1,6 +1,7 @@
 """IPPO: GAE and the PPO loss against hand computations, checkpoints, exact resume (also from a
 converted old checkpoint and with changed run settings), the recording of a run."""
 
+import math
 import os
 import subprocess
 import sys
@@ -71,6 +72,21 @@ def test_ppo_loss_clips_both_sides_and_ignores_padding():
     # approx_kl = mean((r - 1) - log r) = ((0.5 - ln 1.5) + (-0.5 - ln 0.5) + (0.1 - ln 1.1)) / 3
     #           = (0.094535 + 0.193147 + 0.004690) / 3 = 0.097457
     assert st["approx_kl"].item() == pytest.approx(0.097457, abs=1e-6)
+
+
+def test_decoupled_ppo_loss_clips_around_the_proximal_policy_and_weights_by_it():
+    plain = ppo_loss(NEW_LOGP, OLD_LOGP, ADV, VALUES, OLD_VALUES, RETURNS, ENTROPY, WEIGHTS, **COEFS)
+    same = ppo_loss(NEW_LOGP, OLD_LOGP, ADV, VALUES, OLD_VALUES, RETURNS, ENTROPY, WEIGHTS, **COEFS, prox_logp=OLD_LOGP)
+    assert torch.equal(plain[0], same[0])  # a proximal policy that is the rollout's: the plain objective
+    # The proximal policy gave the actions probabilities 1.3, 0.5 and 1 times the rollout's:
+    # ratios against it 1.5 / 1.3, 1.0, 1.1 (inside the clip range), weights 1.3, 0.5, 1.
+    prox = torch.log(torch.tensor([1.3, 0.5, 1.0, 1.0]))
+    loss, st = ppo_loss(NEW_LOGP, OLD_LOGP, ADV, VALUES, OLD_VALUES, RETURNS, ENTROPY, WEIGHTS, **COEFS, prox_logp=prox)
+    #   1.3 * max(-1.5 / 1.3, same) = -1.5;  0.5 * max(2.0, 2.0) = 1.0;  1 * max(-4.4, -4.4) = -4.4
+    assert st["policy_loss"].item() == pytest.approx((-1.5 + 1.0 - 4.4) / 3, abs=1e-6)
+    assert st["clipfrac"].item() == 0.0  # against the rollout's policy two of three would be clipped
+    assert st["approx_kl"].item() == pytest.approx(((1.5 / 1.3 - 1 - math.log(1.5 / 1.3)) + 0 + (0.1 - math.log(1.1))) / 3, abs=1e-6)
+    assert loss.item() == pytest.approx(st["policy_loss"].item() - 0.06 + 1 / 6, abs=1e-6)
 
 
 def test_ppo_loss_clipped_value_term():
