@@ -36,6 +36,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import math
+import os
 import signal
 import socket
 import subprocess
@@ -58,19 +60,22 @@ START_TIMEOUT_S = 120.0  # to import torch, build the environments and load the 
 SLOTS = 2  # one rollout filled while the other is trained on
 
 
-def shared_memory_root() -> str:
-    """A RAM-backed folder for the shared files where there is one (Linux), else the temp folder."""
+def shared_memory_root(needed: int) -> str:
+    """A folder for ``needed`` bytes of shared files: the RAM-backed ``/dev/shm`` where it has
+    room for twice that (a container's may hold only 64 MB, and a write past a full tmpfs kills
+    the process with SIGBUS), else the temp folder (disk-backed; the page cache serves it)."""
     shm = Path("/dev/shm")
-    return str(shm) if shm.is_dir() else tempfile.gettempdir()
+    if shm.is_dir():
+        st = os.statvfs(shm)
+        if st.f_bavail * st.f_frsize >= 2 * needed:
+            return str(shm)
+    return tempfile.gettempdir()
 
 
 def shared_tensor(folder: Path, name: str, shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
     """A tensor mapped from ``folder/name`` (created, zero-filled, where it does not exist):
     writes by one process that maps it are seen by every other."""
-    numel = 1
-    for n in shape:
-        numel *= n
-    return torch.from_file(str(folder / name), shared=True, size=numel, dtype=dtype).view(shape)
+    return torch.from_file(str(folder / name), shared=True, size=math.prod(shape), dtype=dtype).view(shape)
 
 
 @dataclasses.dataclass
@@ -99,6 +104,13 @@ class SharedSlot:
 
 class SharedMemory:
     """The weights (one flat float32 vector) and the rollout slots both processes map."""
+
+    @staticmethod
+    def size(shape: RolloutShape, n_weights: int) -> int:
+        """Bytes of the shared files."""
+        specs = [*shape.tensors().values(), ((shape.chunk_len, shape.steps // shape.chunk_len * shape.agents), torch.float32)]
+        slot = sum(math.prod(size) * dtype.itemsize for size, dtype in specs)
+        return SLOTS * slot + 4 * n_weights
 
     def __init__(self, folder: Path, shape: RolloutShape, n_weights: int):
         self.weights = shared_tensor(folder, "weights", (n_weights,), torch.float32)
@@ -135,7 +147,7 @@ class RolloutProcess:
         self.next_slot = 0
         self.taken_slot: int | None = None  # the slot of the rollout taken last
         self.prox_done = self.prox_total = 0  # minibatches of proximal log-probabilities received, asked for
-        folder = Path(tempfile.mkdtemp(prefix="hamron-rollouts-", dir=shared_memory_root()))
+        folder = Path(tempfile.mkdtemp(prefix="hamron-rollouts-", dir=shared_memory_root(SharedMemory.size(shape, n_weights))))
         try:
             self.shared = SharedMemory(folder, shape, n_weights)
             ours, theirs = socket.socketpair()

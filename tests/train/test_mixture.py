@@ -195,6 +195,24 @@ def test_evaluation_draws_each_component_and_logs_its_rates(tmp_path):
     assert "charts/SPS" in rec.scalars  # the run's own scalars go on
 
 
+def test_an_overlapped_mixture_run_collects_every_component_and_resumes_exactly(tmp_path):
+    with Trainer(mix_config(overlap=True), tmp_path / "a", mix_scenarios=mix_scenarios()) as a:
+        stats = [a.run_update()[0] for _ in range(4)]
+    assert any(s.get("charts/episodes", 0) > 0 for s in stats)  # the rollout process's episodes reach the learner
+    with Trainer(mix_config(overlap=True), tmp_path / "b", mix_scenarios=mix_scenarios()) as b:
+        b.train(progress=False, stop_after=2)
+    saved = read_checkpoint(tmp_path / "b" / TRAINING_FILE)
+    assert saved["env"]["mixture"] == [{"name": "tiny", "num_envs": 2}, {"name": "room", "num_envs": 1}]
+    with Trainer(mix_config(overlap=True), tmp_path / "c", mix_scenarios=mix_scenarios()) as c:
+        c.train(progress=False)
+    with Trainer.from_checkpoint(tmp_path / "b") as d:
+        d.train(progress=False)
+    assert_same(
+        without_clocks(read_checkpoint(tmp_path / "c" / TRAINING_FILE)),
+        without_clocks(read_checkpoint(tmp_path / "b" / TRAINING_FILE)),
+    )
+
+
 def test_two_workers_each_take_their_share_and_resume_exactly(tmp_path):
     cfg = dict(num_envs=4, workers=2, total_steps=4 * 16 * 4 * 2)
     with Trainer(mix_config(**cfg), tmp_path / "a", mix_scenarios=mix_scenarios()) as a:

@@ -1,17 +1,16 @@
 """Rollouts collected in a second process while the update trains (``TrainConfig.overlap``):
 each rollout is collected with the weights from before the update that precedes its own (one
-update old), a stopped and resumed overlapped run ends bit-identical to an uninterrupted one,
+update old), the proximal log-probabilities are the learner's own under the weights its update
+starts from, a stopped and resumed overlapped run ends bit-identical to an uninterrupted one,
 runs switch overlap on and off on resume, a stop signal to the process group ends both
 processes with a checkpoint, and a killed rollout process fails the run at once and leaves a
 checkpoint that resumes."""
 
 from __future__ import annotations
 
-import json
 import os
-import signal
+import tempfile
 from dataclasses import fields
-from pathlib import Path
 
 import pytest
 import torch
@@ -19,13 +18,18 @@ from pydantic import ValidationError
 
 from hamron.policy.checkpoint import TRAINING_FILE, read_checkpoint
 from hamron.train.config import TrainConfig
+from hamron.train.overlap import shared_memory_root
 from hamron.train.ppo import Trainer, make_log_probs
-from hamron.train.progress import PROGRESS_FILE
 from hamron.train.rollout import minibatches, sequences
 from hamron.train.workers import WorkerFailed
 from tests.train.test_ppo import tiny_config, tiny_scenario
 from tests.train.test_training_checkpoint import assert_same, without_clocks
-from tests.train.test_workers import start_train, wait_for_update, workers_of
+from tests.train.test_workers import (
+    assert_failed_and_resumes,
+    assert_stopped_with_checkpoint,
+    signal_after_two_updates,
+    start_train,
+)
 
 UPDATE = 16 * 2 * 2  # robot-steps per update: T=16 x 2 environments x 2 robots
 
@@ -131,6 +135,12 @@ def test_a_run_may_switch_overlap_on_resume(tmp_path, first):
     assert ("behaviour_model" in saved) is (not first)
 
 
+def test_shared_files_go_to_ram_only_where_it_has_room():
+    assert shared_memory_root(10**18) == tempfile.gettempdir()  # no tmpfs holds an exabyte
+    if os.path.isdir("/dev/shm") and os.statvfs("/dev/shm").f_bavail > 0:
+        assert shared_memory_root(1) == "/dev/shm"
+
+
 def test_overlap_is_for_one_process():
     with pytest.raises(ValidationError, match="overlap: the rollout process serves one trainer"):
         TrainConfig(overlap=True, workers=2)
@@ -158,41 +168,13 @@ STEPS = 16 * 4 * 2
 def test_sigterm_to_the_group_stops_both_processes_with_a_checkpoint(tmp_path):
     run = tmp_path / "runs" / "stop"
     proc = start_train(run, 10_000 * STEPS, "--checkpoint-every", "1000", options=SMALL)
-    try:
-        wait_for_update(run, 2, proc)
-        kids = workers_of(proc.pid, "hamron.train.overlap")
-        assert len(kids) == 1
-        os.killpg(proc.pid, signal.SIGTERM)  # the rollout process ignores it; the learner saves with its state
-        out, _ = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 0, out
-    assert "stopped at step" in out
-    progress = json.loads((run / PROGRESS_FILE).read_text())
-    assert progress["status"] == "stopped" and progress["last_checkpoint_step"] == progress["step"]
-    assert not Path(f"/proc/{kids[0]}").exists() or "Z" in Path(f"/proc/{kids[0]}/stat").read_text().split()[2]
-    assert "behaviour_model" in read_checkpoint(run / TRAINING_FILE)
+    # the rollout process ignores the signal; the learner saves with its state, then ends it
+    out, kid = signal_after_two_updates(run, proc, "hamron.train.overlap", kill_child=False, timeout=120)
+    assert "behaviour_model" in assert_stopped_with_checkpoint(run, proc, out, kid)
 
 
 def test_a_killed_rollout_process_fails_the_run_at_once_and_it_resumes(tmp_path):
     run = tmp_path / "runs" / "kill"
     proc = start_train(run, 10_000 * STEPS, "--checkpoint-every", "1", options=SMALL)
-    try:
-        wait_for_update(run, 2, proc)
-        (kid,) = workers_of(proc.pid, "hamron.train.overlap")
-        os.kill(kid, signal.SIGKILL)
-        out, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 1, out
-    assert "hamron train: error: the rollout process ended" in out
-    assert "is intact: continue with --resume" in out
-    progress = json.loads((run / PROGRESS_FILE).read_text())
-    assert progress["status"] == "failed"
-    saved = progress["last_checkpoint_step"]
-    resumed = start_train(run, saved + 2 * STEPS, "--resume", "--checkpoint-every", "1", options=SMALL)
-    out, _ = resumed.communicate(timeout=180)
-    assert resumed.returncode == 0, out
-    assert json.loads((run / PROGRESS_FILE).read_text())["step"] == saved + 2 * STEPS
+    out, _ = signal_after_two_updates(run, proc, "hamron.train.overlap", kill_child=True, timeout=60)
+    assert_failed_and_resumes(run, proc, out, "the rollout process ended", STEPS, options=SMALL)

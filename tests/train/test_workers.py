@@ -119,45 +119,59 @@ def wait_for_update(run: Path, at_least: int, proc: subprocess.Popen, timeout: f
     raise AssertionError(f"no update {at_least} within {timeout} s")
 
 
-def test_sigterm_to_the_group_stops_every_process_with_a_checkpoint(tmp_path):
-    run = tmp_path / "runs" / "stop"
-    proc = start_train(run, 10_000 * 128, "--checkpoint-every", "1000")
+def signal_after_two_updates(run: Path, proc: subprocess.Popen, module: str, kill_child: bool, timeout: float) -> tuple[str, int]:
+    """Once the run ``proc`` trains has done 2 updates: SIGKILL its one child running ``module``
+    (``kill_child``), or else SIGTERM its process group. Returns its output once it has ended,
+    and the child's pid."""
     try:
         wait_for_update(run, 2, proc)
-        kids = workers_of(proc.pid)
+        kids = workers_of(proc.pid, module)
         assert len(kids) == 1
-        os.killpg(proc.pid, signal.SIGTERM)
-        out, _ = proc.communicate(timeout=120)
+        if kill_child:
+            os.kill(kids[0], signal.SIGKILL)
+        else:
+            os.killpg(proc.pid, signal.SIGTERM)
+        out, _ = proc.communicate(timeout=timeout)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
+    return out, kids[0]
+
+
+def assert_stopped_with_checkpoint(run: Path, proc: subprocess.Popen, out: str, kid: int) -> dict:
+    """The run stopped cleanly, its checkpoint at its last step, the child gone; the checkpoint."""
     assert proc.returncode == 0, out
     assert "stopped at step" in out
     progress = json.loads((run / PROGRESS_FILE).read_text())
     assert progress["status"] == "stopped" and progress["last_checkpoint_step"] == progress["step"]
-    assert not Path(f"/proc/{kids[0]}").exists() or "Z" in Path(f"/proc/{kids[0]}/stat").read_text().split()[2]
-    assert len(read_checkpoint(run / TRAINING_FILE)["workers"]) == 1
+    assert not Path(f"/proc/{kid}").exists() or "Z" in Path(f"/proc/{kid}/stat").read_text().split()[2]
+    return read_checkpoint(run / TRAINING_FILE)
+
+
+def assert_failed_and_resumes(run: Path, proc: subprocess.Popen, out: str, error: str, update_steps: int, options: list[str] = SMALL) -> None:
+    """The run failed at once with ``error``, its last checkpoint intact, and resumes from it."""
+    assert proc.returncode == 1, out
+    assert f"hamron train: error: {error}" in out
+    assert "is intact: continue with --resume" in out
+    progress = json.loads((run / PROGRESS_FILE).read_text())
+    assert progress["status"] == "failed"
+    saved = progress["last_checkpoint_step"]
+    assert saved >= 2 * update_steps
+    resumed = start_train(run, saved + 2 * update_steps, "--resume", "--checkpoint-every", "1", options=options)
+    out, _ = resumed.communicate(timeout=180)
+    assert resumed.returncode == 0, out
+    assert json.loads((run / PROGRESS_FILE).read_text())["step"] == saved + 2 * update_steps
+
+
+def test_sigterm_to_the_group_stops_every_process_with_a_checkpoint(tmp_path):
+    run = tmp_path / "runs" / "stop"
+    proc = start_train(run, 10_000 * 128, "--checkpoint-every", "1000")
+    out, kid = signal_after_two_updates(run, proc, "hamron.train.workers", kill_child=False, timeout=120)
+    assert len(assert_stopped_with_checkpoint(run, proc, out, kid)["workers"]) == 1
 
 
 def test_a_killed_worker_fails_the_run_at_once_and_it_resumes(tmp_path):
     run = tmp_path / "runs" / "kill"
     proc = start_train(run, 10_000 * 128, "--checkpoint-every", "1")
-    try:
-        wait_for_update(run, 2, proc)
-        (kid,) = workers_of(proc.pid)
-        os.kill(kid, signal.SIGKILL)
-        out, _ = proc.communicate(timeout=60)  # not the 600 s of the group's timeout
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 1, out
-    assert "hamron train: error: another process of this data-parallel run ended" in out
-    assert "is intact: continue with --resume" in out
-    progress = json.loads((run / PROGRESS_FILE).read_text())
-    assert progress["status"] == "failed"
-    saved = progress["last_checkpoint_step"]
-    assert saved >= 2 * 128
-    resumed = start_train(run, saved + 2 * 128, "--resume", "--checkpoint-every", "1")
-    out, _ = resumed.communicate(timeout=180)
-    assert resumed.returncode == 0, out
-    assert json.loads((run / PROGRESS_FILE).read_text())["step"] == saved + 2 * 128
+    out, _ = signal_after_two_updates(run, proc, "hamron.train.workers", kill_child=True, timeout=60)  # not the group's 600 s
+    assert_failed_and_resumes(run, proc, out, "another process of this data-parallel run ended", 128)
