@@ -88,18 +88,20 @@ class SharedSlot:
     next_value: torch.Tensor
     prox: torch.Tensor
 
+    @staticmethod
+    def specs(shape: RolloutShape) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+        """name -> (shape, dtype) of every tensor of a slot."""
+        return shape.tensors() | {"prox": ((shape.chunk_len, shape.num_sequences), torch.float32)}
+
     @classmethod
     def open(cls, folder: Path, k: int, shape: RolloutShape) -> SharedSlot:
-        specs = shape.tensors()
+        specs = cls.specs(shape)
 
         def alloc(name: str, size: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
             return shared_tensor(folder, f"slot{k}_{name}", size, dtype)
 
-        n_seq = shape.steps // shape.chunk_len * shape.agents
-        return cls(
-            Buffers.allocate(shape, alloc), alloc("chunk_h", *specs["chunk_h"]), alloc("next_value", *specs["next_value"]),
-            alloc("prox", (shape.chunk_len, n_seq), torch.float32),
-        )  # fmt: skip
+        extra = {name: alloc(name, *specs[name]) for name in ("chunk_h", "next_value", "prox")}
+        return cls(Buffers.allocate(shape, alloc), **extra)
 
 
 class SharedMemory:
@@ -108,8 +110,7 @@ class SharedMemory:
     @staticmethod
     def size(shape: RolloutShape, n_weights: int) -> int:
         """Bytes of the shared files."""
-        specs = [*shape.tensors().values(), ((shape.chunk_len, shape.steps // shape.chunk_len * shape.agents), torch.float32)]
-        slot = sum(math.prod(size) * dtype.itemsize for size, dtype in specs)
+        slot = sum(math.prod(size) * dtype.itemsize for size, dtype in SharedSlot.specs(shape).values())
         return SLOTS * slot + 4 * n_weights
 
     def __init__(self, folder: Path, shape: RolloutShape, n_weights: int):
@@ -192,12 +193,12 @@ class RolloutProcess:
             raise RuntimeError("the rollout process is working with its weights: they cannot change now")
         self.shared.write_weights(params)
 
-    def behaviour_model(self, names: Iterable[str], params: Iterable[torch.Tensor]) -> dict[str, torch.Tensor]:
+    def behaviour_model(self, named_params: Iterable[tuple[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
         """The weights of the next rollout (under way, or to be started) as a state dict shaped
-        like ``params`` (``names``: their state-dict keys)."""
-        copies = [torch.empty_like(p, device="cpu") for p in params]
-        self.shared.read_weights(copies)
-        return dict(zip(names, copies, strict=True))
+        like ``named_params`` (a network's ``named_parameters()``)."""
+        copies = {name: torch.empty_like(p, device="cpu") for name, p in named_params}
+        self.shared.read_weights(copies.values())
+        return copies
 
     def start(self) -> None:
         if self.in_flight is not None or self.ready is not None:

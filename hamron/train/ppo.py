@@ -111,6 +111,12 @@ def masked_mean(x: torch.Tensor, w: torch.Tensor, wsum: torch.Tensor) -> torch.T
     return (x * w).sum() / wsum
 
 
+def kl_terms(logratio: torch.Tensor) -> torch.Tensor:
+    """Per-sample terms ``(r - 1) - log r`` of the approximate KL, ``r = exp(logratio)``: their
+    mean over samples of one policy estimates its KL divergence from the other's."""
+    return (logratio.exp() - 1) - logratio
+
+
 def ppo_loss(
     new_logp: torch.Tensor,
     old_logp: torch.Tensor,
@@ -170,7 +176,7 @@ def ppo_loss(
             "policy_loss": pg_loss.detach(),
             "value_loss": v_loss.detach(),
             "entropy": ent.detach(),
-            "approx_kl": wmean((ratio - 1) - logratio),
+            "approx_kl": wmean(kl_terms(logratio)),
             "clipfrac": wmean(((ratio - 1).abs() > clip_coef).float()),
         }
     return loss, stats
@@ -537,9 +543,8 @@ class Trainer:
         log-probabilities; without, the first minibatch's before any step (0 up to rounding)."""
         if prox is None:
             return stats["approx_kl"][0]
-        log_w = prox.log_probs() - data["logprobs"]
         w = data["valid"]
-        return float((((log_w.exp() - 1) - log_w) * w).sum() / w.sum().clamp_min(1.0))
+        return float(masked_mean(kl_terms(prox.log_probs() - data["logprobs"]), w, w.sum().clamp_min(1.0)))
 
     # --------------------------------------------------------------------- run loop
     def train(self, progress: bool = True, stop_after: int | None = None) -> dict[str, float]:
@@ -656,7 +661,7 @@ class Trainer:
         self.time_collect += seconds
         self.global_step += self.batch_steps
         self.collector.set_weights(self.net.parameters())
-        order = self.shuffle_rng.permutation(rollout.chunk_h.shape[0] * self.B)  # the first epoch's, as learn() would draw it
+        order = self.shuffle_rng.permutation(self.rollout_shape.num_sequences)  # the first epoch's, as learn() would draw it
         rollout.proximal = self.collector.start_proximal(order, self.cfg.num_minibatches)
         if self.update + 1 < self.num_updates:
             self.collector.start()
@@ -729,8 +734,7 @@ class Trainer:
             p["optimizer"] = self.opt.state_dict()
             p.update(self.process_state())
             if self.collector is not None:  # the weights the next rollout is collected with
-                names = [name for name, _ in self.net.named_parameters()]
-                p["behaviour_model"] = self.collector.behaviour_model(names, self.net.parameters())
+                p["behaviour_model"] = self.collector.behaviour_model(self.net.named_parameters())
         return p
 
     def rollout_state(self) -> dict[str, Any]:

@@ -33,6 +33,11 @@ class RolloutShape:
     hidden: int
     chunk_len: int
 
+    @property
+    def num_sequences(self) -> int:
+        """The update's GRU sequences: C = T / L chunks of every agent."""
+        return self.steps // self.chunk_len * self.agents
+
     def tensors(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
         """Every tensor of a :class:`Rollout`: the :class:`Buffers` fields, ``chunk_h`` and
         ``next_value``; name -> (shape, dtype)."""
