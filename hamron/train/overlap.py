@@ -45,7 +45,7 @@ import sys
 import tempfile
 import time
 import traceback
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -278,16 +278,18 @@ class ProximalLogProbs:
         return self.tensor
 
 
-def proximal_log_probs(trainer, slot: SharedSlot, order: np.ndarray, num_minibatches: int, log_probs, conn: Connection) -> None:
-    """Write the log-probabilities of ``slot``'s actions under ``trainer.net`` into
-    ``slot.prox``, minibatch by minibatch in ``order``, telling the learner after each."""
-    L = trainer.cfg.chunk_len
-    data = {name: sequences(getattr(slot.buffers, name), L) for name in ("lidar", "state", "nodes", "mask", "starts", "noise", "actions")}
-    h0 = slot.chunk_h.reshape(-1, slot.chunk_h.shape[-1])
+def proximal_log_probs(
+    net: torch.nn.Module, buffers: Buffers, chunk_h: torch.Tensor, out: torch.Tensor, chunk_len: int, order: np.ndarray, num_minibatches: int, log_probs
+) -> Iterator[int]:
+    """Write the log-probabilities of a rollout's actions (``buffers``, ``chunk_h``) under ``net``
+    into ``out [L, C * B]``, minibatch by minibatch in ``order``, yielding each minibatch's index
+    once it is written (the rollout process tells the learner then)."""
+    data = {name: sequences(getattr(buffers, name), chunk_len) for name in ("lidar", "state", "nodes", "mask", "starts", "noise", "actions")}
+    h0 = chunk_h.reshape(-1, chunk_h.shape[-1])
     for k, part in enumerate(minibatches(order, num_minibatches)):
         idx = torch.as_tensor(part)
-        slot.prox[:, idx] = log_probs(trainer.net, {key: v[:, idx] for key, v in data.items()}, h0[idx])
-        send(conn, {"op": "proximal", "k": k})
+        out[:, idx] = log_probs(net, {key: v[:, idx] for key, v in data.items()}, h0[idx])
+        yield k
 
 
 def serve(conn: Connection) -> None:
@@ -323,7 +325,11 @@ def serve(conn: Connection) -> None:
             send(conn, {"op": "collected", "stats": rollout.stats, "seconds": time.perf_counter() - t0})
         elif msg["op"] == "proximal":
             shared.read_weights(trainer.net.parameters())
-            proximal_log_probs(trainer, shared.slots[msg["slot"]], msg["order"], msg["num_minibatches"], log_probs, conn)
+            slot = shared.slots[msg["slot"]]
+            for k in proximal_log_probs(
+                trainer.net, slot.buffers, slot.chunk_h, slot.prox, trainer.cfg.chunk_len, msg["order"], msg["num_minibatches"], log_probs
+            ):
+                send(conn, {"op": "proximal", "k": k})
         elif msg["op"] == "state":
             send(conn, {"op": "state", "state": before if msg["before_last"] else trainer.rollout_state()})
         elif msg["op"] == "stop":
