@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from hamron.train.config import TrainConfig
-from hamron.train.overlap import proximal_log_probs
+from hamron.train.overlap import SharedSlot, proximal_log_probs
 from hamron.train.ppo import Trainer, make_log_probs, use_threads
 
 
@@ -49,14 +49,14 @@ def main() -> None:
     times: dict[str, list[float]] = {"collect": [], "proximal": [], "learn": []}
     with tempfile.TemporaryDirectory() as tmp, Trainer(cfg, tmp) as tr:
         log_probs = make_log_probs(cfg, tr.device)
+        prox_shape, prox_dtype = SharedSlot.specs(tr.rollout_shape)["prox"]  # as the rollout process holds them
+        prox = torch.empty(prox_shape, dtype=prox_dtype)
         for i in range(2 + args.updates):
             t0 = time.perf_counter()
             rollout = tr.collect()
             t1 = time.perf_counter()
-            b = rollout.buffers
-            out = torch.empty(cfg.chunk_len, tr.rollout_shape.num_sequences)
             order = rng.permutation(tr.rollout_shape.num_sequences)
-            for _ in proximal_log_probs(tr.net, b, rollout.chunk_h, out, cfg.chunk_len, order, cfg.num_minibatches, log_probs):
+            for _ in proximal_log_probs(tr.net, rollout.buffers, rollout.chunk_h, prox, cfg.chunk_len, order, cfg.num_minibatches, log_probs):
                 pass
             t2 = time.perf_counter()
             tr.learn(rollout)
